@@ -1,0 +1,1 @@
+"""One module per ``amt-hil`` subcommand; each has ``register(subparsers)``."""

@@ -1,0 +1,454 @@
+"""Parameter system: TOML file -> validated frozen dataclasses in SI units.
+
+Every entry of a parameter file carries its value, its unit and its source::
+
+    bore = { value = 88.0, unit = "mm", source = "Maserati MC20 press kit" }
+    crank_throw_angle = { values = [0, 120, 240], unit = "deg", source = "..." }
+    full_load_torque = { x = [1000, 2000], x_unit = "rpm",
+                         y = [300, 550], y_unit = "N*m", source = "..." }
+    cylinders = { value = 6, source = "..." }
+
+The schema lives in the dataclasses below: each field says its kind (scalar,
+integer, vector, integer list, curve), its SI unit and its allowed range. The loader
+converts units in one place (:mod:`plant.units`), rejects missing, unknown,
+non-finite and out-of-range values with a :class:`~plant.errors.ParameterError`
+naming file, key, value and the allowed range, and then runs each dataclass's
+cross-field checks (``_check``). Nothing starts with a bad parameter file.
+
+Packing into the float64 arrays the kernels use is done by each component module
+(``plant.engine.pack_engine`` ...), next to the state layout it belongs to.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, is_dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, get_type_hints
+
+import numpy as np
+
+from plant.errors import ParameterError
+from plant.units import UNITS
+
+DEFAULT_PARAMS = "sportscar.toml"
+
+
+# ---------------------------------------------------------------------------
+# Field declarations (the schema)
+# ---------------------------------------------------------------------------
+
+
+def scalar(unit: str, lo: float, hi: float) -> Any:
+    """A float in SI ``unit``, allowed range [lo, hi]."""
+    return field(metadata={"kind": "scalar", "unit": unit, "range": (lo, hi)})
+
+
+def integer(lo: int, hi: int) -> Any:
+    """A dimensionless integer in [lo, hi]."""
+    return field(metadata={"kind": "integer", "unit": "1", "range": (lo, hi)})
+
+
+def vector(unit: str, lo: float, hi: float) -> Any:
+    """A list of floats in SI ``unit``, each in [lo, hi]."""
+    return field(metadata={"kind": "vector", "unit": unit, "range": (lo, hi)})
+
+
+def integers(lo: int, hi: int) -> Any:
+    """A list of dimensionless integers, each in [lo, hi]."""
+    return field(metadata={"kind": "integers", "unit": "1", "range": (lo, hi)})
+
+
+def curve(x_unit: str, x_range: tuple[float, float], y_unit: str,
+          y_range: tuple[float, float]) -> Any:
+    """A piecewise-linear curve y(x), x strictly increasing, at least 2 points."""
+    return field(metadata={"kind": "curve", "unit": (x_unit, y_unit),
+                           "range": (x_range, y_range)})
+
+
+@dataclass(frozen=True)
+class Curve:
+    """Piecewise-linear curve in SI units; evaluated clamped at its ends."""
+
+    x: np.ndarray
+    y: np.ndarray
+
+    def __call__(self, x: float | np.ndarray) -> float | np.ndarray:
+        return np.interp(x, self.x, self.y)
+
+
+# ---------------------------------------------------------------------------
+# Engine (thesis 5.2)
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EngineGeometry:
+    """Cranktrain geometry and cylinder arrangement (thesis 5.2.1, 5.2.1.1)."""
+
+    cylinders: int = integer(1, 12)
+    bore: float = scalar("m", 0.03, 0.2)
+    stroke: float = scalar("m", 0.03, 0.2)
+    conrod_length: float = scalar("m", 0.05, 0.4)
+    compression_ratio: float = scalar("1", 4.0, 25.0)
+    bank_angle: float = scalar("rad", 0.0, math.pi)
+    cylinder_bank: list[int] = integers(0, 1)
+    crank_throw_angle: list[float] = vector("rad", 0.0, 2 * math.pi)
+    firing_order: list[int] = integers(1, 12)
+    piston_mass: float = scalar("kg", 0.05, 5.0)
+    conrod_oscillating_mass: float = scalar("kg", 0.0, 5.0)
+    inertia: float = scalar("kg*m^2", 1e-3, 5.0)
+
+    def _check(self, src: str, key: str) -> None:
+        n = self.cylinders
+        for name in ("cylinder_bank", "crank_throw_angle", "firing_order"):
+            if len(getattr(self, name)) != n:
+                raise ParameterError(src, f"{key}.{name}",
+                                     f"has {len(getattr(self, name))} entries, "
+                                     f"cylinders = {n} needs {n}")
+        if sorted(self.firing_order) != list(range(1, n + 1)):
+            raise ParameterError(src, f"{key}.firing_order",
+                                 f"{self.firing_order} is not a permutation of 1..{n}")
+        lam = 0.5 * self.stroke / self.conrod_length
+        if lam >= 0.5:
+            raise ParameterError(src, f"{key}.conrod_length",
+                                 f"{self.conrod_length} m gives crank radius / conrod "
+                                 f"length = {lam:.3f}; allowed < 0.5")
+        if firing_tdc_angles(self) is None:
+            raise ParameterError(src, f"{key}.firing_order",
+                                 f"{self.firing_order} with these crank throws and "
+                                 "banks does not close one 720 deg cycle")
+
+
+def firing_tdc_angles(g: EngineGeometry) -> np.ndarray | None:
+    """Crank angle of each cylinder's gas-exchange TDC in [0, 4*pi), cylinder 1 at 0.
+
+    Geometry fixes each TDC modulo 360 deg: cylinder i reaches a TDC when its crank
+    throw (at crank angle + throw_i) points along its cylinder axis (bank_i * bank
+    angle). The firing order picks which of the two TDCs per cycle is the firing
+    one: the next cylinder in the order fires at the first geometric TDC after the
+    previous one. Cylinder phases phi_i = theta - delta_i (thesis 5.2.1).
+    Returns None when the order does not fit into one 720 deg cycle.
+    """
+    n = g.cylinders
+    geo = np.array([(g.cylinder_bank[i] * g.bank_angle - g.crank_throw_angle[i])
+                    % (2 * math.pi) for i in range(n)])
+    delta = np.zeros(n)
+    prev = geo[g.firing_order[0] - 1]
+    delta[g.firing_order[0] - 1] = prev
+    for cyl in g.firing_order[1:]:
+        a = geo[cyl - 1]
+        while a <= prev + 1e-9:
+            a += 2 * math.pi
+        delta[cyl - 1] = a
+        prev = a
+    if delta[g.firing_order[-1] - 1] - delta[g.firing_order[0] - 1] >= 4 * math.pi - 1e-9:
+        return None  # the firing sequence needs more than one 720 deg cycle
+    # cylinder 1 is the origin of the crank angle (thesis: phi = 0 at its TDC)
+    return (delta - delta[0]) % (4 * math.pi)
+
+
+@dataclass(frozen=True)
+class EngineCombustion:
+    """Gas pressure and combustion torque pulse (thesis 5.2.1.2, 5.2.1.3)."""
+
+    polytropic_exponent: float = scalar("1", 1.0, 1.5)
+    ambient_pressure: float = scalar("Pa", 5e4, 1.2e5)
+    manifold_pressure_closed: float = scalar("Pa", 1e4, 1.2e5)
+    manifold_pressure_wot: float = scalar("Pa", 5e4, 1.2e5)
+    boost_pressure_max: float = scalar("Pa", 0.0, 4e5)
+    phi_max: float = scalar("rad", math.radians(3), math.radians(60))
+    min_firing_speed: float = scalar("rad/s", 0.0, 200.0)
+
+
+@dataclass(frozen=True)
+class EngineTorque:
+    """Torque maps and friction (thesis 5.2.1.4, 5.2.1.6)."""
+
+    full_load_torque: Curve = curve("rad/s", (0.0, 2000.0), "N*m", (0.0, 5000.0))
+    na_full_load_torque: Curve = curve("rad/s", (0.0, 2000.0), "N*m", (0.0, 5000.0))
+    map_speed_points: int = integer(4, 200)
+    norm_k: Curve = curve("1", (0.0, 1.0), "1", (-1.0, 1.0))
+    norm_d: Curve = curve("1", (0.0, 1.0), "1", (0.0, 1.0))
+    mechanical_efficiency: float = scalar("1", 0.5, 1.0)
+    rated_speed: float = scalar("rad/s", 100.0, 2000.0)
+    friction_speed_share: float = scalar("1", 0.0, 1.0)
+    static_friction: float = scalar("N*m", 0.0, 500.0)
+
+    def _check(self, src: str, key: str) -> None:
+        if not np.array_equal(self.norm_k.x, self.norm_d.x):
+            raise ParameterError(src, f"{key}.norm_d", "its throttle points x must equal "
+                                 "those of norm_k")
+        if self.norm_k.x[0] != 0.0 or self.norm_k.x[-1] != 1.0:
+            raise ParameterError(src, f"{key}.norm_k", "throttle points must run from 0 % "
+                                 "to 100 %")
+        y_lo = self.norm_d.y - self.norm_k.y   # at the highest speed
+        y_hi = self.norm_d.y + self.norm_k.y   # at the lowest speed
+        if np.any(y_lo < -1e-12) or np.any(y_hi > 1 + 1e-12):
+            raise ParameterError(src, f"{key}.norm_k",
+                                 "k cos(pi s) + d must stay within [0, 1] at every throttle")
+        if abs(y_lo[-1] - 1) > 1e-9 or abs(y_hi[-1] - 1) > 1e-9:
+            raise ParameterError(src, f"{key}.norm_k",
+                                 "at 100 % throttle the normalised torque must be 1 "
+                                 "(k = 0, d = 1)")
+        if np.any(np.diff(y_lo) < -1e-12) or np.any(np.diff(y_hi) < -1e-12):
+            raise ParameterError(src, f"{key}.norm_k",
+                                 "normalised torque must not fall with rising throttle")
+        fl, na = self.full_load_torque, self.na_full_load_torque
+        if not np.array_equal(fl.x, na.x):
+            raise ParameterError(src, f"{key}.na_full_load_torque",
+                                 "speed points x must equal those of full_load_torque")
+        if np.any(na.y > fl.y + 1e-9):
+            bad = int(np.argmax(na.y > fl.y))
+            raise ParameterError(src, f"{key}.na_full_load_torque",
+                                 f"{na.y[bad]} N*m exceeds the full-load torque "
+                                 f"{fl.y[bad]} N*m at point {bad}; the turbo share "
+                                 "would be negative")
+        if not fl.x[0] <= self.rated_speed <= fl.x[-1]:
+            raise ParameterError(src, f"{key}.rated_speed",
+                                 "must lie within the full-load curve's speed range")
+
+
+@dataclass(frozen=True)
+class EngineDelays:
+    """Throttle actuator, intake filling and turbo dynamics (5.2.1.8, 5.2.2)."""
+
+    throttle_time_constant: float = scalar("s", 1e-3, 1.0)
+    manifold_volume_ratio: float = scalar("1", 0.1, 10.0)
+    volumetric_efficiency: float = scalar("1", 0.3, 1.3)
+    filling_load_factor: float = scalar("1", 0.0, 5.0)
+    filling_time_constant_max: float = scalar("s", 0.01, 5.0)
+    turbo_time_constant: float = scalar("s", 0.01, 5.0)
+    turbo_reference_speed: float = scalar("rad/s", 50.0, 1500.0)
+    turbo_flow_exponent: float = scalar("1", 0.0, 3.0)
+    turbo_time_constant_min: float = scalar("s", 0.005, 5.0)
+    turbo_time_constant_max: float = scalar("s", 0.01, 10.0)
+    turbo_time_constant_wastegate: float = scalar("s", 0.005, 5.0)
+    turbo_time_constant_eassist: float = scalar("s", 0.005, 5.0)
+
+    def _check(self, src: str, key: str) -> None:
+        if not (self.turbo_time_constant_min <= self.turbo_time_constant
+                <= self.turbo_time_constant_max):
+            raise ParameterError(src, f"{key}.turbo_time_constant",
+                                 "must lie within [turbo_time_constant_min, "
+                                 "turbo_time_constant_max]")
+        if self.turbo_time_constant_eassist > self.turbo_time_constant_wastegate:
+            raise ParameterError(src, f"{key}.turbo_time_constant_eassist",
+                                 "electric assist must be the fastest turbo dynamics "
+                                 "(<= turbo_time_constant_wastegate)")
+
+
+@dataclass(frozen=True)
+class EngineInterventions:
+    """Ignition retard, ignition cut, rev limiter (fuel cut)."""
+
+    retard_efficiency: Curve = curve("rad", (0.0, math.radians(90)), "1", (0.0, 1.0))
+    rev_limit: float = scalar("rad/s", 100.0, 2500.0)
+    rev_limit_hysteresis: float = scalar("rad/s", 0.0, 200.0)
+
+    def _check(self, src: str, key: str) -> None:
+        c = self.retard_efficiency
+        if c.x[0] != 0.0 or abs(c.y[0] - 1.0) > 1e-12:
+            raise ParameterError(src, f"{key}.retard_efficiency",
+                                 "must start at 0 deg retard with efficiency 1")
+        if np.any(np.diff(c.y) > 0):
+            raise ParameterError(src, f"{key}.retard_efficiency",
+                                 "efficiency must not rise with more retard")
+
+
+@dataclass(frozen=True)
+class EngineParams:
+    geometry: EngineGeometry
+    combustion: EngineCombustion
+    torque: EngineTorque
+    delays: EngineDelays
+    interventions: EngineInterventions
+
+    def _check(self, src: str, key: str) -> None:
+        if self.interventions.rev_limit > self.torque.full_load_torque.x[-1] + 1e-9:
+            raise ParameterError(src, f"{key}.interventions.rev_limit",
+                                 "lies above the full-load curve's last speed point")
+
+
+# ---------------------------------------------------------------------------
+# P1 electric motor (thesis 5.2.3)
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EMotorParams:
+    """P1 motor on the crankshaft through a fixed gear stage."""
+
+    max_torque: float = scalar("N*m", 0.0, 2000.0)
+    max_power: float = scalar("W", 0.0, 1e6)
+    max_generator_torque: float = scalar("N*m", 0.0, 2000.0)
+    max_generator_power: float = scalar("W", 0.0, 1e6)
+    max_speed: float = scalar("rad/s", 100.0, 5000.0)
+    gear_ratio: float = scalar("1", 0.2, 10.0)
+    inertia: float = scalar("kg*m^2", 0.0, 1.0)
+    time_constant: float = scalar("s", 1e-4, 0.1)
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Everything the plant needs, in SI units, validated."""
+
+    engine: EngineParams
+    emotor: EMotorParams
+    source: str = field(default="<memory>", compare=False)
+
+
+# ---------------------------------------------------------------------------
+# Loader
+# ---------------------------------------------------------------------------
+
+
+def load_params(path: str | Path | None = None) -> PlantParams:
+    """Load and validate a parameter file (default: the packaged sportscar set)."""
+    if path is None:
+        ref = resources.files("plant.data").joinpath(DEFAULT_PARAMS)
+        src = f"plant/data/{DEFAULT_PARAMS}"
+        text = ref.read_text(encoding="utf-8")
+    else:
+        src = str(path)
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except OSError as err:
+            raise ParameterError(src, "<file>", f"cannot be read: {err}") from err
+    return parse_params(text, src)
+
+
+def parse_params(text: str, src: str = "<string>") -> PlantParams:
+    """Parse TOML text into :class:`PlantParams`; ``src`` names it in errors."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ParameterError(src, "<toml>", f"is not valid TOML: {err}") from err
+    doc.pop("meta", None)
+    engine = _build(EngineParams, doc, "engine", src)
+    emotor = _build(EMotorParams, doc, "emotor", src)
+    unknown = sorted(set(doc) - {"engine", "emotor"})
+    if unknown:
+        raise ParameterError(src, unknown[0], "unknown section (allowed: meta, engine, "
+                             "emotor)")
+    return PlantParams(engine=engine, emotor=emotor, source=src)
+
+
+def _build(cls: type, doc: dict, key: str, src: str) -> Any:
+    """Build dataclass ``cls`` from ``doc[key]``; recursive for nested sections."""
+    if key.split(".")[-1] not in doc:
+        raise ParameterError(src, key, "is missing")
+    table = doc[key.split(".")[-1]]
+    if not isinstance(table, dict):
+        raise ParameterError(src, key, f"must be a table, got {table!r}")
+    hints = get_type_hints(cls)
+    values: dict[str, Any] = {}
+    names = [f.name for f in fields(cls) if f.name != "source"]
+    for name in table:
+        if name not in names:
+            raise ParameterError(src, f"{key}.{name}",
+                                 f"unknown key (allowed: {', '.join(names)})")
+    for f in fields(cls):
+        if f.name == "source":
+            continue
+        sub = f"{key}.{f.name}"
+        if "kind" not in f.metadata and is_dataclass(hints[f.name]):
+            values[f.name] = _build(hints[f.name], table, sub, src)
+            continue
+        if f.name not in table:
+            raise ParameterError(src, sub, "is missing")
+        values[f.name] = _convert(table[f.name], f.metadata, sub, src)
+    obj = cls(**values)
+    check = getattr(obj, "_check", None)
+    if check is not None:
+        check(src, key)
+    return obj
+
+
+def _convert(entry: Any, meta: dict, key: str, src: str) -> Any:
+    """Validate one entry against its field metadata and convert it to SI."""
+    if not isinstance(entry, dict):
+        raise ParameterError(src, key, f"must be an inline table with value, unit and "
+                             f"source, got {entry!r}")
+    if not str(entry.get("source", "")).strip():
+        raise ParameterError(src, key, "has no source (say where the value comes from "
+                             "or how it was estimated)")
+    kind = meta["kind"]
+    if kind == "curve":
+        return _convert_curve(entry, meta, key, src)
+    allowed = {"value", "unit", "source"} if kind in ("scalar", "integer") else \
+        {"values", "unit", "source"}
+    extra = sorted(set(entry) - allowed)
+    if extra:
+        raise ParameterError(src, key, f"unknown field {extra[0]!r} (allowed: "
+                             f"{', '.join(sorted(allowed))})")
+    vkey = "value" if kind in ("scalar", "integer") else "values"
+    if vkey not in entry:
+        raise ParameterError(src, key, f"has no {vkey!r}")
+    raw = entry[vkey]
+    unit = entry.get("unit", "1")
+    factor = _factor(unit, meta["unit"], key, src)
+    lo, hi = meta["range"]
+    if kind in ("integer", "integers"):
+        items = [raw] if kind == "integer" else raw
+        if not isinstance(items, list) or not all(
+                isinstance(v, int) and not isinstance(v, bool) for v in items):
+            raise ParameterError(src, key, f"must be integer{'s' if kind == 'integers' else ''}"
+                                 f", got {raw!r}")
+        for v in items:
+            if not lo <= v <= hi:
+                raise ParameterError(src, key, f"value {v} out of range [{lo}, {hi}]")
+        return raw if kind == "integer" else list(raw)
+    items = [raw] if kind == "scalar" else raw
+    if not isinstance(items, list) or not items:
+        raise ParameterError(src, key, f"must be a non-empty list of numbers, got {raw!r}")
+    out = []
+    for v in items:
+        out.append(_number(v, factor, lo, hi, meta["unit"], key, src))
+    return out[0] if kind == "scalar" else out
+
+
+def _convert_curve(entry: dict, meta: dict, key: str, src: str) -> Curve:
+    allowed = {"x", "x_unit", "y", "y_unit", "source"}
+    extra = sorted(set(entry) - allowed)
+    if extra:
+        raise ParameterError(src, key, f"unknown field {extra[0]!r} (allowed: "
+                             f"{', '.join(sorted(allowed))})")
+    arrays = []
+    for axis, si_unit, (lo, hi) in zip(("x", "y"), meta["unit"], meta["range"]):
+        raw = entry.get(axis)
+        if not isinstance(raw, list) or len(raw) < 2:
+            raise ParameterError(src, f"{key}.{axis}", f"must be a list of at least 2 "
+                                 f"numbers, got {raw!r}")
+        factor = _factor(entry.get(f"{axis}_unit", "1"), si_unit, f"{key}.{axis}_unit", src)
+        arrays.append(np.array([_number(v, factor, lo, hi, si_unit, f"{key}.{axis}", src)
+                                for v in raw]))
+    x, y = arrays
+    if len(x) != len(y):
+        raise ParameterError(src, key, f"x has {len(x)} points but y has {len(y)}")
+    if np.any(np.diff(x) <= 0):
+        raise ParameterError(src, f"{key}.x", "must be strictly increasing")
+    return Curve(x=x, y=y)
+
+
+def _factor(unit: str, si_unit: str, key: str, src: str) -> float:
+    if unit not in UNITS or UNITS[unit][0] != si_unit:
+        ok = sorted(u for u, (s, _) in UNITS.items() if s == si_unit)
+        raise ParameterError(src, key, f"unit {unit!r} is not a unit of {si_unit} "
+                             f"(allowed: {', '.join(ok)})")
+    return UNITS[unit][1]
+
+
+def _number(v: Any, factor: float, lo: float, hi: float, si_unit: str,
+            key: str, src: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ParameterError(src, key, f"must be a number, got {v!r}")
+    if not math.isfinite(v):
+        raise ParameterError(src, key, f"value {v} is not finite")
+    si = float(v) * factor
+    if not lo <= si <= hi:
+        raise ParameterError(src, key, f"value {v} ({si:g} {si_unit}) out of range "
+                             f"[{lo:g}, {hi:g}] {si_unit}")
+    return si
