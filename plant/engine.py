@@ -142,7 +142,7 @@ class EngineTables(NamedTuple):
     """Array data of the engine kernel (SI units)."""
 
     delta: np.ndarray       # rad, gas-exchange TDC angle of each cylinder
-    map_w: np.ndarray       # rad/s, map speed axis (uniform)
+    map_w: np.ndarray       # rad/s, map speed axis (increasing)
     map_th: np.ndarray      # 1, map throttle axis
     map_na: np.ndarray      # N*m, NA indicated torque [speed, throttle]
     map_tc: np.ndarray      # N*m, turbo indicated torque [speed, throttle]
@@ -182,7 +182,8 @@ def build_maps(e: EngineParams) -> tuple[np.ndarray, ...]:
     """
     t = e.torque
     fl, na = t.full_load_torque, t.na_full_load_torque
-    w = np.linspace(fl.x[0], fl.x[-1], t.map_speed_points)
+    # uniform grid plus the curves' own points, so full load is reproduced exactly
+    w = np.union1d(np.linspace(fl.x[0], fl.x[-1], t.map_speed_points), fl.x)
     th = t.norm_k.x.copy()
     s = (w - w[0]) / (w[-1] - w[0])
     y = t.norm_k.y[None, :] * np.cos(np.pi * s)[:, None] + t.norm_d.y[None, :]
@@ -444,6 +445,21 @@ def _record_crossings(x: np.ndarray, th_old: float, th_new: float, t_old: float,
     x[S_AVGBIN] = k
 
 
+@numba.njit(cache=True)
+def advance_crank_clock(x: np.ndarray, theta_new: float, dt: float) -> None:
+    """Move crank angle and engine clock on by one substep (theta_new unwrapped).
+
+    Records the 720 deg history for :func:`averaged_speed` and wraps theta to
+    [0, 4 pi).
+    """
+    _record_crossings(x, x[S_THETA], theta_new, x[S_TIME], dt)
+    if theta_new >= FOUR_PI:
+        theta_new -= FOUR_PI
+        x[S_AVGBIN] = int(theta_new / AVG_BIN) % N_AVG_BINS
+    x[S_THETA] = theta_new
+    x[S_TIME] += dt
+
+
 # ---------------------------------------------------------------------------
 # Combustion events
 # ---------------------------------------------------------------------------
@@ -585,13 +601,8 @@ def engine_substep(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
         if _crossed(phi, dphi, 2.0 * math.pi):
             _fire(x, i, u, omega_new, omega_avg, p, tb)
 
-    _record_crossings(x, theta, theta_new, x[S_TIME], dt)
-    if theta_new >= FOUR_PI:
-        theta_new -= FOUR_PI
-        x[S_AVGBIN] = int(theta_new / AVG_BIN) % N_AVG_BINS
-    x[S_THETA] = theta_new
+    advance_crank_clock(x, theta_new, dt)
     x[S_OMEGA] = omega_new
-    x[S_TIME] += dt
 
     out[O_THETA] = theta
     out[O_OMEGA] = omega

@@ -1,0 +1,197 @@
+"""Mean-value torque: combustion normalisation, maps, friction, interventions, crank."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from plant import engine as E
+from plant.dyno import EngineCommand, fixed_speed_cycle
+
+RPM = math.pi / 30.0
+
+
+def _map_indicated(data, omega, throttle):
+    tb = data.tables
+    return (E.interp2_clamped(tb.map_w, tb.map_th, tb.map_na, omega, throttle)
+            + E.interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, omega, throttle))
+
+
+@pytest.mark.parametrize("rpm,throttle", [(1500, 0.1), (4000, 0.2), (6500, 1.0)])
+def test_combustion_cycle_mean_equals_map_indicated_torque(params, data, rpm, throttle):
+    """Eq. 40: the 720 deg mean of the combustion pulses equals the map's indicated
+    torque (rel 1e-4 with 0.25 deg sampling)."""
+    tr = fixed_speed_cycle(params, rpm * RPM, EngineCommand(throttle=throttle),
+                           step_deg=0.25, settle_cycles=1, data=data)
+    assert tr[E.O_MCOMB].mean() == pytest.approx(_map_indicated(data, rpm * RPM, throttle),
+                                                 rel=1e-4)
+
+
+def test_pulse_peaks_at_phi_max(params, data):
+    """Eq. 42: the combustion pulse has its maximum phi_max after firing TDC (+-0.25 deg)."""
+    tr = fixed_speed_cycle(params, 3000 * RPM, EngineCommand(throttle=0.5), step_deg=0.25,
+                           settle_cycles=1, data=data)
+    comb = tr.cylinders(E.O_CCOMB)[:, 0]
+    peak_deg = math.degrees(tr[E.O_THETA][np.argmax(comb)])
+    assert peak_deg == pytest.approx(360 + math.degrees(params.engine.combustion.phi_max),
+                                     abs=0.26)
+
+
+def test_pulse_integral_closed_form():
+    b = 2 / math.radians(15)
+    phi = np.linspace(0, math.pi, 200001)
+    numeric = np.trapezoid(phi ** 2 * np.exp(-b * phi), phi)
+    assert E.pulse_integral(b) == pytest.approx(numeric, rel=1e-9)
+
+
+def test_maps_follow_normalisation_function(params, data):
+    """Eq. 52: map / indicated full-load curve = k cos(pi s_i/s_tot) + d (1e-12)."""
+    tb, t = data.tables, params.engine.torque
+    s = (tb.map_w - tb.map_w[0]) / (tb.map_w[-1] - tb.map_w[0])
+    for j, th in enumerate(tb.map_th):
+        y = t.norm_k(th) * np.cos(np.pi * s) + t.norm_d(th)
+        assert np.allclose(tb.map_na[:, j] / tb.fl_na_ind, y, rtol=0, atol=1e-12)
+
+
+def test_maps_clamp_outside_their_range(data):
+    """No extrapolation: below/above the speed axis and throttle axis the edge value holds."""
+    tb = data.tables
+    lo_w, hi_w = tb.map_w[0], tb.map_w[-1]
+    for th in (0.0, 0.37, 1.0):
+        assert E.interp2_clamped(tb.map_w, tb.map_th, tb.map_na, 0.2 * lo_w, th) == \
+            pytest.approx(E.interp2_clamped(tb.map_w, tb.map_th, tb.map_na, lo_w, th), abs=1e-12)
+        assert E.interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, 3 * hi_w, th) == \
+            pytest.approx(E.interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, hi_w, th), abs=1e-12)
+    w = 0.5 * (lo_w + hi_w)
+    assert E.interp2_clamped(tb.map_w, tb.map_th, tb.map_na, w, 1.7) == \
+        pytest.approx(E.interp2_clamped(tb.map_w, tb.map_th, tb.map_na, w, 1.0), abs=1e-12)
+    assert E.interp2_clamped(tb.map_w, tb.map_th, tb.map_na, w, -0.3) == \
+        pytest.approx(E.interp2_clamped(tb.map_w, tb.map_th, tb.map_na, w, 0.0), abs=1e-12)
+
+
+def test_full_load_effective_torque_and_mechanical_efficiency(params, data):
+    """At full load and rated speed: M_e = published full-load torque and M_e/M_i = eta_m
+    (eqs. 45-47), rel 1e-9."""
+    t = params.engine.torque
+    w = t.rated_speed
+    m_i = _map_indicated(data, w, 1.0)
+    fl = float(t.full_load_torque(w))
+    m_r = E.friction_torque(m_i, w, fl, data.p)
+    assert m_i - m_r == pytest.approx(fl, rel=1e-9)
+    assert (m_i - m_r) / m_i == pytest.approx(t.mechanical_efficiency, rel=1e-9)
+
+
+def test_friction_splits_two_thirds_speed_one_third_load(params, data):
+    """Eq. 48: M_r/M_r,ref = s_n n/n_ref + (1-s_n) M_e/M_e,fl, closed form solved exactly."""
+    t = params.engine.torque
+    w = 0.5 * t.rated_speed
+    fl = 600.0
+    m_i = 300.0
+    m_r = E.friction_torque(m_i, w, fl, data.p)
+    ref = data.p[E.P_FRREF]
+    rhs = ref * (t.friction_speed_share * 0.5 + (1 - t.friction_speed_share) * (m_i - m_r) / fl)
+    assert m_r == pytest.approx(rhs, rel=1e-12)
+    # motoring: only the speed term
+    assert E.friction_torque(0.0, w, fl, data.p) == pytest.approx(
+        ref * t.friction_speed_share * 0.5, rel=1e-12)
+
+
+@pytest.mark.parametrize("cut", [1, 2, 3, 6])
+def test_ignition_cut_reduces_mean_by_cut_fraction(params, data, cut):
+    """Cutting N of 6 firings removes exactly N/6 of the combustion torque (rel 1e-4)."""
+    w = 4000 * RPM
+    base = fixed_speed_cycle(params, w, EngineCommand(throttle=0.3), step_deg=0.5,
+                             settle_cycles=1, data=data)
+    cutt = fixed_speed_cycle(params, w, EngineCommand(throttle=0.3, cut=cut), step_deg=0.5,
+                             settle_cycles=1, data=data)
+    assert cutt[E.O_MCOMB].mean() == pytest.approx(
+        base[E.O_MCOMB].mean() * (1 - cut / 6), rel=1e-4, abs=1e-6)
+
+
+@pytest.mark.parametrize("retard_deg", [5, 15, 30])
+def test_ignition_retard_scales_mean_by_efficiency_curve(params, data, retard_deg):
+    """Retard r: cycle-mean combustion torque x eta(r) from the parameter curve (rel 1e-4)."""
+    w = 4000 * RPM
+    r = math.radians(retard_deg)
+    eff = float(params.engine.interventions.retard_efficiency(r))
+    base = fixed_speed_cycle(params, w, EngineCommand(throttle=0.3), step_deg=0.25,
+                             settle_cycles=1, data=data)
+    ret = fixed_speed_cycle(params, w, EngineCommand(throttle=0.3, retard=r), step_deg=0.25,
+                            settle_cycles=1, data=data)
+    assert ret[E.O_MCOMB].mean() == pytest.approx(base[E.O_MCOMB].mean() * eff, rel=1e-4)
+    # the pulse moves later by the retard
+    peak = math.degrees(ret[E.O_THETA][np.argmax(ret.cylinders(E.O_CCOMB)[:, 0])])
+    phi_max = math.degrees(params.engine.combustion.phi_max)
+    assert peak == pytest.approx(360 + phi_max + retard_deg, abs=0.26)
+
+
+def test_rev_limiter_cuts_fuel_above_limit(params, data):
+    """Above the rev limit no cylinder fires: combustion torque is exactly zero."""
+    w = params.engine.interventions.rev_limit + 50 * RPM
+    tr = fixed_speed_cycle(params, w, EngineCommand(throttle=1.0), step_deg=1.0,
+                           settle_cycles=1, data=data)
+    assert np.all(tr[E.O_MCOMB] == 0.0)
+
+
+def test_oscillating_inertia_conserves_kinetic_energy(data):
+    """Free crank with only oscillating masses (no gas, friction, load): the Lagrangian
+    model keeps 1/2 (J + sum m s'^2) omega^2 constant (rel 2e-4 over 20 revolutions)."""
+    p = data.p.copy()
+    p[E.P_POLY] = 0.0          # p = p0 ...
+    p[E.P_PMAN0] = p[E.P_PMAN1] = p[E.P_PAMB]   # ... = ambient: no gas torque
+    p[E.P_PBOOST] = 0.0
+    p[E.P_FRREF] = 0.0
+    p[E.P_WFIRE] = 1e9         # never fire
+    p[E.P_J] = 0.02            # light crank so the oscillating inertia matters
+    x = E.new_engine_state()
+    E.engine_initialize(x, data._replace(p=p), 3000 * RPM, 0.0)
+    for i in range(int(p[E.P_NCYL])):
+        x[E.S_P0 + i] = p[E.P_PAMB]
+        x[E.S_CA + i] = 0.0
+    u = np.zeros(E.ENGINE_INPUTS.size)
+    out = np.zeros(E.ENGINE_OUTPUTS.size)
+
+    def energy():
+        j = p[E.P_J]
+        for i in range(int(p[E.P_NCYL])):
+            phi = (x[E.S_THETA] - data.tables.delta[i]) % (4 * math.pi)
+            j += p[E.P_MOSC] * E.slider_crank(phi, p[E.P_R], p[E.P_LAM])[1] ** 2
+        return 0.5 * j * x[E.S_OMEGA] ** 2
+
+    e0 = energy()
+    w_min = w_max = x[E.S_OMEGA]
+    for _ in range(200):
+        E.engine_run(x, u, p, data.pe, data.tables, 2e-6, 100, False, out)
+        w_min, w_max = min(w_min, x[E.S_OMEGA]), max(w_max, x[E.S_OMEGA])
+    assert energy() == pytest.approx(e0, rel=2e-4)
+    assert w_max - w_min > 1e-3 * w_max     # the speed really oscillates
+
+
+def test_stalled_engine_stays_at_zero_speed_and_finite(params, data):
+    """A big load stalls the engine: speed reaches 0, never negative or NaN."""
+    x = E.new_engine_state()
+    E.engine_initialize(x, data, 800 * RPM, 0.0)
+    u = EngineCommand(throttle=0.0, load=400.0).vector()
+    out = np.zeros(E.ENGINE_OUTPUTS.size)
+    for _ in range(300):
+        E.engine_run(x, u, data.p, data.pe, data.tables, 5e-5, 20, False, out)
+        assert x[E.S_OMEGA] >= 0.0
+        assert np.all(np.isfinite(x)) and np.all(np.isfinite(out))
+    assert x[E.S_OMEGA] == 0.0
+
+
+def test_motor_cranks_and_engine_starts(params, data):
+    """From standstill the P1 motor cranks the engine past the firing speed; with a
+    little throttle it then runs on its own above 600 rpm."""
+    x = E.new_engine_state()
+    E.engine_initialize(x, data, 0.0, 0.0)
+    out = np.zeros(E.ENGINE_OUTPUTS.size)
+    crank = EngineCommand(throttle=0.05, em_demand=0.3).vector()
+    E.engine_run(x, crank, data.p, data.pe, data.tables, 5e-5, 8000, False, out)
+    assert x[E.S_OMEGA] > params.engine.combustion.min_firing_speed
+    run = EngineCommand(throttle=0.05).vector()
+    E.engine_run(x, run, data.p, data.pe, data.tables, 5e-5, 20000, False, out)
+    assert out[E.O_MIND] > 0.0
+    assert x[E.S_OMEGA] > 600 * RPM

@@ -1,0 +1,120 @@
+"""Parameter files: every defect is a ParameterError naming file, key and problem."""
+
+from __future__ import annotations
+
+import math
+import re
+from importlib import resources
+
+import pytest
+
+from plant.errors import ParameterError
+from plant.params import load_params, parse_params
+
+DEFAULT = resources.files("plant.data").joinpath("sportscar.toml").read_text()
+
+
+def _edit(pattern: str, repl: str) -> str:
+    text, n = re.subn(pattern, repl, DEFAULT, count=1, flags=re.M)
+    assert n == 1, pattern
+    return text
+
+
+def _error(text: str) -> ParameterError:
+    with pytest.raises(ParameterError) as info:
+        parse_params(text, "bad.toml")
+    return info.value
+
+
+def test_default_file_loads_in_si_units():
+    p = load_params()
+    g = p.engine.geometry
+    assert g.bore == pytest.approx(0.088)
+    assert g.bank_angle == pytest.approx(math.pi / 2)
+    assert p.engine.interventions.rev_limit == pytest.approx(8000 * math.pi / 30)
+    assert p.emotor.max_power == pytest.approx(120e3)
+    assert p.engine.delays.throttle_time_constant == pytest.approx(0.03)
+    # displacement from bore x stroke: 2.99 L (MC20: 2992 cm^3)
+    v = g.cylinders * math.pi / 4 * g.bore ** 2 * g.stroke
+    assert v == pytest.approx(2.992e-3, rel=1e-3)
+
+
+def test_missing_key():
+    err = _error(_edit(r"^bore = .*\n", ""))
+    assert err.key == "engine.geometry.bore"
+    assert str(err) == "bad.toml: engine.geometry.bore: is missing"
+
+
+def test_unknown_key():
+    err = _error(_edit(r"^(bore = .*\n)",
+                       '\\1borre = { value = 1.0, unit = "mm", source = "typo" }\n'))
+    assert err.key == "engine.geometry.borre"
+    assert "unknown key" in str(err)
+
+
+def test_unknown_section():
+    err = _error(DEFAULT + "\n[gearbox]\nx = 1\n")
+    assert err.key == "gearbox"
+
+
+def test_nan_value():
+    err = _error(_edit(r"^(stroke = \{ value = )82.0", r"\1nan"))
+    assert err.key == "engine.geometry.stroke"
+    assert "not finite" in str(err)
+
+
+def test_negative_inertia():
+    err = _error(_edit(r"^(inertia = \{ value = )0.12", r"\1-0.12"))
+    assert err.key == "engine.geometry.inertia"
+    assert str(err) == ("bad.toml: engine.geometry.inertia: value -0.12 (-0.12 kg*m^2) "
+                        "out of range [0.001, 5] kg*m^2")
+
+
+def test_out_of_range():
+    err = _error(_edit(r"^(compression_ratio = \{ value = )11.0", r"\g<1>40.0"))
+    assert err.key == "engine.geometry.compression_ratio"
+    assert "out of range [4, 25]" in str(err)
+
+
+def test_wrong_unit():
+    err = _error(_edit(r'^(bore = \{ value = 88.0, unit = )"mm"', r'\1"rpm"'))
+    assert err.key == "engine.geometry.bore"
+    assert "unit 'rpm' is not a unit of m" in str(err)
+
+
+def test_missing_source():
+    err = _error(_edit(r'^(bore = \{ value = 88.0, unit = "mm"), source = "[^"]*"', r"\1"))
+    assert err.key == "engine.geometry.bore"
+    assert "has no source" in str(err)
+
+
+def test_firing_order_must_be_a_permutation():
+    err = _error(_edit(r"^firing_order = \{ values = \[1, 4, 2, 5, 3, 6\]",
+                       "firing_order = { values = [1, 4, 2, 5, 3, 3]"))
+    assert err.key == "engine.geometry.firing_order"
+
+
+def test_curve_must_increase():
+    err = _error(_edit(r"^(full_load_torque = \{ x = \[600, 1000), 1500",
+                       r"\1, 900"))
+    assert err.key == "engine.torque.full_load_torque.x"
+    assert "strictly increasing" in str(err)
+
+
+def test_na_curve_above_full_load_is_rejected():
+    err = _error(_edit(r"^(na_full_load_torque = \{ x = \[[^\]]*\], x_unit = \"rpm\", "
+                       r"y = \[)180", r"\g<1>250"))
+    assert err.key == "engine.torque.na_full_load_torque"
+    assert "turbo share" in str(err)
+
+
+def test_invalid_toml_names_the_file():
+    err = _error("[engine\n")
+    assert err.source == "bad.toml"
+    assert "not valid TOML" in str(err)
+
+
+def test_unreadable_file(tmp_path):
+    with pytest.raises(ParameterError) as info:
+        load_params(tmp_path / "nope.toml")
+    assert "cannot be read" in str(info.value)
