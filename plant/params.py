@@ -291,12 +291,186 @@ class EMotorParams:
     time_constant: float = scalar("s", 1e-4, 0.1)
 
 
+# ---------------------------------------------------------------------------
+# Dry multiplate clutch (thesis 5.4)
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ClutchParams:
+    """Multiplate dry clutch: faces, friction, guides, inertias, actuator."""
+
+    faces: int = integer(2, 8)
+    mean_radius: float = scalar("m", 0.03, 0.3)
+    mu_static: float = scalar("1", 0.05, 1.0)
+    mu_dynamic: float = scalar("1", 0.05, 1.0)
+    guide_friction: float = scalar("1", 0.0, 0.5)
+    guide_radius_inner: float = scalar("m", 0.01, 0.3)
+    guide_radius_outer: float = scalar("m", 0.01, 0.4)
+    primary_inertia: float = scalar("kg*m^2", 1e-4, 1.0)
+    secondary_inertia: float = scalar("kg*m^2", 1e-4, 1.0)
+    stick_band: float = scalar("rad/s", 1e-4, 10.0)
+    clamp_force: Curve = curve("1", (0.0, 1.0), "N", (0.0, 1e5))
+    actuator_time_constant: float = scalar("s", 1e-3, 1.0)
+    actuator_max_rate: float = scalar("1/s", 0.1, 100.0)
+
+    def _check(self, src: str, key: str) -> None:
+        if self.mu_dynamic > self.mu_static:
+            raise ParameterError(src, f"{key}.mu_dynamic", "must not exceed mu_static "
+                                 "(Karnopp: static >= dynamic friction)")
+        if self.guide_radius_inner >= self.guide_radius_outer:
+            raise ParameterError(src, f"{key}.guide_radius_inner", "must be smaller than "
+                                 "guide_radius_outer")
+        c = self.clamp_force
+        if c.x[0] != 0.0 or c.x[-1] != 1.0 or np.any(np.diff(c.y) < 0):
+            raise ParameterError(src, f"{key}.clamp_force", "travel must run from 0 to "
+                                 "100 % and force must not fall with travel")
+
+
+# ---------------------------------------------------------------------------
+# Driveline: couplings, shafts, final drive (thesis 5.7, 5.8)
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DrivelineParams:
+    crank_clutch_stiffness: float = scalar("N*m/rad", 1e2, 1e7)
+    crank_clutch_damping: float = scalar("N*m*s/rad", 0.0, 1e3)
+    clutch_input_stiffness: float = scalar("N*m/rad", 1e2, 1e7)
+    clutch_input_damping: float = scalar("N*m*s/rad", 0.0, 1e3)
+    gear_ratios: list[float] = vector("1", 0.3, 6.0)
+    input_shaft_inertia: float = scalar("kg*m^2", 1e-4, 1.0)
+    idler_inertias: list[float] = vector("kg*m^2", 1e-5, 0.1)
+    output_shaft_inertia: float = scalar("kg*m^2", 1e-4, 1.0)
+    differential_inertia: float = scalar("kg*m^2", 1e-4, 2.0)
+    final_drive_ratio: float = scalar("1", 1.0, 8.0)
+    input_drag: float = scalar("N*m*s/rad", 0.0, 1.0)
+    driveshaft_stiffness: float = scalar("N*m/rad", 1e2, 1e6)
+    driveshaft_damping: float = scalar("N*m*s/rad", 0.0, 1e3)
+
+    def _check(self, src: str, key: str) -> None:
+        if len(self.idler_inertias) != len(self.gear_ratios):
+            raise ParameterError(src, f"{key}.idler_inertias", f"has {len(self.idler_inertias)}"
+                                 f" entries for {len(self.gear_ratios)} gears")
+        if np.any(np.diff(self.gear_ratios) >= 0):
+            raise ParameterError(src, f"{key}.gear_ratios", "must fall from 1st gear upwards")
+
+
+# ---------------------------------------------------------------------------
+# AMT: hydraulics, shift rails, synchronizers (thesis 4.2.1, 4.2.2.2, 5.5)
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TransmissionParams:
+    gear_rail: list[int] = integers(0, 3)
+    gear_side: list[int] = integers(-1, 1)
+    # hydraulic supply
+    pump_flow: float = scalar("m^3/s", 0.0, 1e-2)
+    line_compliance: float = scalar("m^3/Pa", 1e-15, 1e-8)
+    line_regulator_gain: float = scalar("m^3/(s*Pa)", 1e-14, 1e-6)
+    line_relief_pressure: float = scalar("Pa", 1e5, 5e7)
+    line_pressure_setpoint: Curve = curve("A", (0.0, 5.0), "Pa", (0.0, 5e7))
+    # proportional pressure valves of the actuator chambers
+    valve_pressure: Curve = curve("A", (0.0, 5.0), "Pa", (0.0, 5e7))
+    valve_time_constant: float = scalar("s", 1e-4, 0.2)
+    valve_max_flow: float = scalar("m^3/s", 1e-7, 1e-2)
+    chamber_compliance: float = scalar("m^3/Pa", 1e-16, 1e-9)
+    piston_area: float = scalar("m^2", 1e-5, 1e-2)
+    # fork and sleeve
+    sleeve_mass: float = scalar("kg", 0.05, 10.0)
+    fork_friction_static: float = scalar("N", 0.0, 2000.0)
+    fork_friction_dynamic: float = scalar("N", 0.0, 2000.0)
+    detent_force: float = scalar("N", 0.0, 2000.0)
+    free_travel: float = scalar("m", 1e-4, 0.02)
+    block_position: float = scalar("m", 1e-4, 0.03)
+    dog_position: float = scalar("m", 1e-4, 0.03)
+    end_position: float = scalar("m", 1e-4, 0.04)
+    contact_stiffness: float = scalar("N/m", 1e4, 1e9)
+    contact_damping: float = scalar("N*s/m", 0.0, 1e5)
+    presync_force: float = scalar("N", 0.0, 1000.0)
+    dog_friction: float = scalar("1", 0.0, 1.0)
+    dog_radius: float = scalar("m", 0.01, 0.3)
+    # synchronizers, one per gear
+    cone_count: list[int] = integers(1, 4)
+    cone_radius: list[float] = vector("m", 0.01, 0.2)
+    cone_angle: float = scalar("rad", math.radians(3), math.radians(15))
+    cone_friction: list[float] = vector("1", 0.02, 0.5)
+    cone_friction_static_ratio: float = scalar("1", 1.0, 2.0)
+    sync_stick_band: float = scalar("rad/s", 1e-4, 10.0)
+    # synchronisation-time targets per upshift 1-2, 2-3, ... (thesis task 4)
+    sync_time_targets: list[float] = vector("s", 0.01, 1.0)
+    sync_reference_speed: float = scalar("rad/s", 100.0, 1500.0)
+    sync_reference_current: float = scalar("A", 0.0, 5.0)
+    sync_reference_line_current: float = scalar("A", 0.0, 5.0)
+
+    def _check(self, src: str, key: str) -> None:
+        n = len(self.gear_rail)
+        for name in ("gear_side", "cone_count", "cone_radius", "cone_friction"):
+            if len(getattr(self, name)) != n:
+                raise ParameterError(src, f"{key}.{name}", f"has {len(getattr(self, name))} "
+                                     f"entries for {n} gears (gear_rail)")
+        if len(self.sync_time_targets) != n - 1:
+            raise ParameterError(src, f"{key}.sync_time_targets", f"needs {n - 1} entries "
+                                 "(one per upshift)")
+        seen = set()
+        for g, (r, s) in enumerate(zip(self.gear_rail, self.gear_side)):
+            if s == 0 or (r, s) in seen:
+                raise ParameterError(src, f"{key}.gear_side", f"gear {g + 1}: each gear needs "
+                                     "its own side (-1 or +1) of a rail")
+            seen.add((r, s))
+        if not (self.free_travel < self.block_position < self.dog_position
+                < self.end_position):
+            raise ParameterError(src, f"{key}.block_position", "positions must satisfy "
+                                 "free_travel < block_position < dog_position < end_position")
+        if self.fork_friction_dynamic > self.fork_friction_static:
+            raise ParameterError(src, f"{key}.fork_friction_dynamic", "must not exceed "
+                                 "fork_friction_static")
+
+
+# ---------------------------------------------------------------------------
+# Vehicle: wheels, tyres, brakes, body (longitudinal)
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    mass: float = scalar("kg", 100.0, 1e4)
+    wheelbase: float = scalar("m", 1.0, 6.0)
+    cg_height: float = scalar("m", 0.1, 2.0)
+    rear_axle_share: float = scalar("1", 0.0, 1.0)
+    wheel_radius: float = scalar("m", 0.1, 1.0)
+    rear_wheel_inertia: float = scalar("kg*m^2", 0.1, 20.0)
+    front_wheel_inertia: float = scalar("kg*m^2", 0.1, 20.0)
+    drag_area: float = scalar("m^2", 0.05, 5.0)
+    air_density: float = scalar("kg/m^3", 0.5, 1.5)
+    rolling_resistance: float = scalar("1", 0.0, 0.05)
+    slip_stiffness: float = scalar("N", 1e3, 1e7)
+    peak_friction: float = scalar("1", 0.1, 2.0)
+    relaxation_length: float = scalar("m", 0.01, 2.0)
+    low_speed_damping_speed: float = scalar("m/s", 0.01, 10.0)
+    brake_torque_max: float = scalar("N*m", 0.0, 5e4)
+    brake_front_share: float = scalar("1", 0.0, 1.0)
+    gravity: float = scalar("m/s^2", 9.0, 10.0)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    substeps_per_tick: int = integer(1, 1000)
+    tick: float = scalar("s", 1e-4, 0.01)
+
+
 @dataclass(frozen=True)
 class PlantParams:
     """Everything the plant needs, in SI units, validated."""
 
     engine: EngineParams
     emotor: EMotorParams
+    clutch: ClutchParams
+    driveline: DrivelineParams
+    transmission: TransmissionParams
+    vehicle: VehicleParams
+    plant: PlantConfig
     source: str = field(default="<memory>", compare=False)
 
 
@@ -327,13 +501,24 @@ def parse_params(text: str, src: str = "<string>") -> PlantParams:
     except tomllib.TOMLDecodeError as err:
         raise ParameterError(src, "<toml>", f"is not valid TOML: {err}") from err
     doc.pop("meta", None)
-    engine = _build(EngineParams, doc, "engine", src)
-    emotor = _build(EMotorParams, doc, "emotor", src)
-    unknown = sorted(set(doc) - {"engine", "emotor"})
+    sections = {f.name: f.type for f in fields(PlantParams) if f.name != "source"}
+    hints = get_type_hints(PlantParams)
+    unknown = sorted(set(doc) - set(sections))
     if unknown:
-        raise ParameterError(src, unknown[0], "unknown section (allowed: meta, engine, "
-                             "emotor)")
-    return PlantParams(engine=engine, emotor=emotor, source=src)
+        raise ParameterError(src, unknown[0], "unknown section (allowed: meta, "
+                             f"{', '.join(sections)})")
+    built = {name: _build(hints[name], doc, name, src) for name in sections}
+    plant = PlantParams(**built, source=src)
+    _check_plant(plant, src)
+    return plant
+
+
+def _check_plant(p: PlantParams, src: str) -> None:
+    """Checks that span sections."""
+    n_gears = len(p.driveline.gear_ratios)
+    if len(p.transmission.gear_rail) != n_gears:
+        raise ParameterError(src, "transmission.gear_rail", f"has {len(p.transmission.gear_rail)}"
+                             f" entries for {n_gears} gears (driveline.gear_ratios)")
 
 
 def _build(cls: type, doc: dict, key: str, src: str) -> Any:
