@@ -32,6 +32,7 @@ import numba
 import numpy as np
 
 from plant.layout import Layout
+from plant.tables import interp1_clamped
 from plant.params import ClutchParams
 
 CLUTCH_PARAMS = Layout("clutch_params", (
@@ -88,7 +89,7 @@ def actuator_step(pos: float, demand: float, p: np.ndarray, dt: float) -> float:
 @numba.njit(cache=True)
 def clamp_force(pos: float, cd: ClutchData) -> float:
     """Clamp force on the pressure plate (N) from actuator travel: diaphragm curve."""
-    return np.interp(pos, cd.clamp_x, cd.clamp_y)
+    return interp1_clamped(cd.clamp_x, cd.clamp_y, pos)
 
 
 @numba.njit(cache=True)

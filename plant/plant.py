@@ -33,6 +33,7 @@ from plant.coupling import coupling_torque
 from plant.errors import ParameterError, PlantStateError
 from plant.friction import ground_friction, karnopp, lock_speeds, stick_torque
 from plant.layout import Layout
+from plant.tables import interp1_clamped
 from plant.params import PlantParams, load_params
 from plant.transmission import (N_RAILS, TP_AREA, TP_CDRAG, TP_FD, TP_FS, TP_IFD, TP_JIN,
                                 TP_JOUT, TP_MUDOG, TP_RDOG, TP_SBAND, TP_SRATIO, TP_XDOG,
@@ -237,7 +238,7 @@ def _hydraulics_step(xt: np.ndarray, u: np.ndarray, td: TransmissionData, dt: fl
         xt[TS_PP + r] = chamber_step(xt[TS_PP + r], q_p, area * v, p, dt)
         q_use += max(0.0, q_m) + max(0.0, q_p)
     xt[TS_PLINE] = line_pressure_step(p_line, u[I_LINE], q_use, p, td, dt)
-    p_set = np.interp(u[I_LINE], td.line_x, td.line_y)
+    p_set = interp1_clamped(td.line_x, td.line_y, u[I_LINE])
     if p_set > 0.0 and xt[TS_PLINE] < 0.5 * p_set:
         xt[TS_LOWP] += dt
     else:

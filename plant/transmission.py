@@ -44,6 +44,7 @@ import numpy as np
 
 from plant.friction import ground_friction
 from plant.layout import Layout
+from plant.tables import interp1_clamped
 from plant.params import DrivelineParams, TransmissionParams
 
 N_RAILS = 4
@@ -158,7 +159,7 @@ def line_pressure_step(p_line: float, i_line: float, q_use: float, p: np.ndarray
     The regulating valve vents k_reg (p - p_set) above its setpoint; the relief valve
     caps the pressure.
     """
-    p_set = np.interp(i_line, td.line_x, td.line_y)
+    p_set = interp1_clamped(td.line_x, td.line_y, i_line)
     q_reg = p[TP_KREG] * max(0.0, p_line - p_set)
     p_new = p_line + dt * (p[TP_QPUMP] - q_use - q_reg) / p[TP_CLINE]
     return min(p[TP_PRELIEF], max(0.0, p_new))
@@ -173,7 +174,7 @@ def valve_flow(p_ch: float, current: float, p_line: float, p: np.ndarray,
     C_ch (p_target - p)/tau_valve gives the valve's first-order response, clipped
     to its flow limit.
     """
-    target = min(np.interp(current, td.valve_x, td.valve_y), p_line)
+    target = min(interp1_clamped(td.valve_x, td.valve_y, current), p_line)
     q = p[TP_CCH] * (target - p_ch) / p[TP_TAUV]
     return min(p[TP_QV], max(-p[TP_QV], q))
 
