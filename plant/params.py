@@ -375,6 +375,7 @@ class TransmissionParams:
     valve_pressure: Curve = curve("A", (0.0, 5.0), "Pa", (0.0, 5e7))
     valve_time_constant: float = scalar("s", 1e-4, 0.2)
     valve_max_flow: float = scalar("m^3/s", 1e-7, 1e-2)
+    valve_conductance: float = scalar("m^3/(s*Pa)", 1e-14, 1e-6)
     chamber_compliance: float = scalar("m^3/Pa", 1e-16, 1e-9)
     piston_area: float = scalar("m^2", 1e-5, 1e-2)
     # fork and sleeve

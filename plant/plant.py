@@ -38,11 +38,11 @@ from plant.params import PlantParams, load_params
 from plant.transmission import (N_RAILS, TP_AREA, TP_CDRAG, TP_FD, TP_FS, TP_IFD, TP_JIN,
                                 TP_JOUT, TP_MUDOG, TP_RDOG, TP_SBAND, TP_SRATIO, TP_XDOG,
                                 TP_XEND, TP_XFREE, TS_ENGAGED, TS_IDX, TS_LOWP, TS_OWNER,
-                                TS_PLINE, TS_PM, TS_PP, TS_SSLIP, TS_STORQUE, TS_TDOG,
+                                TS_CM, TS_CP, TS_PLINE, TS_PM, TS_PP, TS_SSLIP, TS_STORQUE, TS_TDOG,
                                 TS_V, TS_X, TRANS_STATE, TransmissionData, chamber_step,
                                 cone_axial_force, detent_force, line_pressure_step,
                                 pack_transmission, sleeve_step, stop_force,
-                                transmission_initialize, valve_flow)
+                                transmission_initialize, valve_command, valve_flow)
 from plant.vehicle import (VP_AERO, VP_BFRONT, VP_BMAX, VP_DDS, VP_JW, VP_KDS, VP_MEQ,
                            VP_RW, V_STICK, W_STICK, VehicleData, pack_vehicle,
                            rear_wheel_load, road_forces, slip_step, tyre_force)
@@ -232,8 +232,10 @@ def _hydraulics_step(xt: np.ndarray, u: np.ndarray, td: TransmissionData, dt: fl
     q_use = 0.0
     for r in range(N_RAILS):
         v = xt[TS_V + r]
-        q_m = valve_flow(xt[TS_PM + r], u[I_VALVE0 + 2 * r], p_line, p, td)
-        q_p = valve_flow(xt[TS_PP + r], u[I_VALVE0 + 2 * r + 1], p_line, p, td)
+        xt[TS_CM + r] = valve_command(xt[TS_CM + r], u[I_VALVE0 + 2 * r], p_line, p, td, dt)
+        xt[TS_CP + r] = valve_command(xt[TS_CP + r], u[I_VALVE0 + 2 * r + 1], p_line, p, td, dt)
+        q_m = valve_flow(xt[TS_PM + r], xt[TS_CM + r], p)
+        q_p = valve_flow(xt[TS_PP + r], xt[TS_CP + r], p)
         xt[TS_PM + r] = chamber_step(xt[TS_PM + r], q_m, -area * v, p, dt)
         xt[TS_PP + r] = chamber_step(xt[TS_PP + r], q_p, area * v, p, dt)
         q_use += max(0.0, q_m) + max(0.0, q_p)

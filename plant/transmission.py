@@ -8,10 +8,12 @@ shaft with hubs, sleeves and the differential is the "output side".
 Hydraulics: an electric pump charges the line; a pressure regulating valve driven
 by the TCU's line current vents the line to its setpoint. Each shift rail has a
 double-acting piston; each chamber's proportional pressure valve, driven by a TCU
-current, feeds the chamber towards the valve's pressure (current characteristic,
-at most line pressure) with a first-order response and a flow limit; chamber
+current, regulates towards the valve's pressure (current characteristic, at most
+line pressure; the spool follows with a first-order lag) through a conductance
+with a flow limit; chamber
 pressure follows from the flow balance with the piston's displacement and the
-chamber compliance.
+chamber compliance; the valve's conductance decides how much back pressure a
+moving piston builds in a venting chamber.
 
 Fork and sleeve: mass, Karnopp rail friction, a three-notch detent, end stops,
 and the synchronizer phases along the travel (per side of neutral):
@@ -53,7 +55,7 @@ V_STICK = 1e-3       # m/s, Karnopp stick band of the rails
 
 TRANS_PARAMS = Layout("transmission_params", (
     ("n_gears", 1), ("pump_flow", 1), ("c_line", 1), ("k_reg", 1), ("p_relief", 1),
-    ("tau_valve", 1), ("q_valve", 1), ("c_ch", 1), ("area", 1),
+    ("tau_valve", 1), ("q_valve", 1), ("k_valve", 1), ("c_ch", 1), ("area", 1),
     ("m_sleeve", 1), ("f_static", 1), ("f_dynamic", 1), ("f_detent", 1),
     ("x_free", 1), ("x_block", 1), ("x_dog", 1), ("x_end", 1),
     ("k_contact", 1), ("d_contact", 1), ("f_presync", 1), ("mu_dog", 1), ("r_dog", 1),
@@ -62,7 +64,7 @@ TRANS_PARAMS = Layout("transmission_params", (
 ))
 T = TRANS_PARAMS
 TP_NG, TP_QPUMP, TP_CLINE, TP_KREG, TP_PRELIEF = T.n_gears, T.pump_flow, T.c_line, T.k_reg, T.p_relief
-TP_TAUV, TP_QV, TP_CCH, TP_AREA = T.tau_valve, T.q_valve, T.c_ch, T.area
+TP_TAUV, TP_QV, TP_KV, TP_CCH, TP_AREA = T.tau_valve, T.q_valve, T.k_valve, T.c_ch, T.area
 TP_M, TP_FS, TP_FD, TP_FDET = T.m_sleeve, T.f_static, T.f_dynamic, T.f_detent
 TP_XFREE, TP_XBLOCK, TP_XDOG, TP_XEND = T.x_free, T.x_block, T.x_dog, T.x_end
 TP_KC, TP_DC, TP_FPRE, TP_MUDOG, TP_RDOG = T.k_contact, T.d_contact, T.f_presync, T.mu_dog, T.r_dog
@@ -81,12 +83,15 @@ TRANS_STATE = Layout("transmission_state", (
     ("v", N_RAILS),         # m/s
     ("p_minus", N_RAILS),   # Pa
     ("p_plus", N_RAILS),    # Pa
+    ("cmd_minus", N_RAILS), # Pa, valve pressure command after the spool's PT1
+    ("cmd_plus", N_RAILS),  # Pa
     ("indexed", N_RAILS),   # 1 once the ring has indexed (synchronised) this engagement
 ))
 TS = TRANS_STATE
 TS_PLINE, TS_LOWP, TS_OWNER, TS_ENGAGED, TS_TDOG = TS.p_line, TS.low_p_time, TS.owner, TS.engaged, TS.dog_torque
 TS_SSLIP, TS_STORQUE = TS.sync_slip, TS.sync_torque
 TS_X, TS_V, TS_PM, TS_PP, TS_IDX = TS.x, TS.v, TS.p_minus, TS.p_plus, TS.indexed
+TS_CM, TS_CP = TS.cmd_minus, TS.cmd_plus
 
 
 class TransmissionData(NamedTuple):
@@ -112,6 +117,7 @@ def pack_transmission(t: TransmissionParams, d: DrivelineParams) -> Transmission
     p[TP_PRELIEF] = t.line_relief_pressure
     p[TP_TAUV] = t.valve_time_constant
     p[TP_QV] = t.valve_max_flow
+    p[TP_KV] = t.valve_conductance
     p[TP_CCH] = t.chamber_compliance
     p[TP_AREA] = t.piston_area
     p[TP_M] = t.sleeve_mass
@@ -166,16 +172,19 @@ def line_pressure_step(p_line: float, i_line: float, q_use: float, p: np.ndarray
 
 
 @numba.njit(cache=True)
-def valve_flow(p_ch: float, current: float, p_line: float, p: np.ndarray,
-               td: TransmissionData) -> float:
-    """Flow (m^3/s) of a chamber's proportional valve towards its pressure target.
-
-    Target from the current characteristic, at most line pressure; the flow
-    C_ch (p_target - p)/tau_valve gives the valve's first-order response, clipped
-    to its flow limit.
-    """
+def valve_command(cmd: float, current: float, p_line: float, p: np.ndarray,
+                  td: TransmissionData, dt: float) -> float:
+    """Pressure the valve regulates to (Pa) after dt: the current characteristic, at
+    most line pressure, through the spool's first-order response tau_valve."""
     target = min(interp1_clamped(td.valve_x, td.valve_y, current), p_line)
-    q = p[TP_CCH] * (target - p_ch) / p[TP_TAUV]
+    return cmd + (target - cmd) * (1.0 - math.exp(-dt / p[TP_TAUV]))
+
+
+@numba.njit(cache=True)
+def valve_flow(p_ch: float, cmd: float, p: np.ndarray) -> float:
+    """Flow into the chamber (m^3/s): conductance x (command - chamber pressure), clipped
+    to the valve's flow limit. Negative flow vents to tank."""
+    q = p[TP_KV] * (cmd - p_ch)
     return min(p[TP_QV], max(-p[TP_QV], q))
 
 

@@ -1,0 +1,153 @@
+"""AMT: synchronizer closed form, hydraulics, dog-teeth lock, interlock."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from plant import plant as PL
+from plant import signals as S
+from plant import transmission as T
+from plant.plant import OperatingPoint, Plant
+
+RPM = math.pi / 30
+
+
+@pytest.fixture(scope="module")
+def td(params):
+    return T.pack_transmission(params.transmission, params.driveline)
+
+
+@pytest.mark.parametrize("gear", [2, 4, 7])
+def test_synchronisation_time_matches_closed_form(params, td, gear):
+    """Constant axial force F on the cone, output held (huge inertia): the input side
+    syncs after J r^2 dw sin(alpha) / (z F mu r_c) (within one substep), where dw is the
+    slip at the idler down to the Karnopp stick band, which then locks it."""
+    g = gear - 1
+    p = td.p.copy()
+    p[T.TP_JOUT] = 1e12
+    p[T.TP_CDRAG] = 0.0
+    tdx = td._replace(p=p)
+    rail = int(td.rail[g])
+    xt = np.zeros(T.TRANS_STATE.size)
+    xt[T.TS_OWNER] = rail
+    xt[T.TS_X + rail] = td.side[g] * (p[T.TP_XBLOCK] + 1e-4)
+    xd = np.zeros(PL.DRIVE_STATE.size)
+    r = td.ratio[g]
+    xd[PL.X_WIN], xd[PL.X_WOUT] = 6000 * RPM, 100.0
+    dw = xd[PL.X_WIN] / r - xd[PL.X_WOUT]
+    force = 1200.0
+    f_axial = np.zeros(T.N_RAILS)
+    f_axial[rail] = force
+    tr = params.transmission
+    closed = (p[T.TP_JIN] * r * r * (dw - tr.sync_stick_band) * math.sin(tr.cone_angle)
+              / (tr.cone_count[g] * force * tr.cone_friction[g] * tr.cone_radius[g]))
+    dt = 1e-5
+    n = 0
+    while abs(xd[PL.X_WIN] / r - xd[PL.X_WOUT]) > 1e-9:
+        T_ = PL._gearbox_step
+        T_(xd, xt, 0.0, 0.0, f_axial, tdx, dt)
+        n += 1
+        assert n < 10 ** 6
+    assert n * dt == pytest.approx(closed, abs=2 * dt)
+    assert xd[PL.X_ESYNC] == pytest.approx(0.5 * p[T.TP_JIN] * r * r * dw ** 2, rel=1e-3)
+
+
+def test_line_pressure_settles_at_regulator_balance(params, td):
+    """No consumption: k_reg (p - p_set) = Q_pump, so p = p_set + Q_pump / k_reg (rel 1e-9)."""
+    tr = params.transmission
+    p_line = 0.0
+    for _ in range(200000):
+        p_line = T.line_pressure_step(p_line, 0.8, 0.0, td.p, td, 1e-5)
+    p_set = float(tr.line_pressure_setpoint(0.8))
+    assert p_line == pytest.approx(p_set + tr.pump_flow / tr.line_regulator_gain, rel=1e-9)
+
+
+def test_chamber_pressure_follows_spool_and_conductance_lags(params, td):
+    """Blocked piston, small current step: the chamber pressure is the response of two
+    first-order lags in series, spool tau_v and conductance C_ch/k_v (abs 2e-3)."""
+    tr = params.transmission
+    dt = 1e-6
+    target = float(tr.valve_pressure(0.2))             # 4.4 bar: far from the flow limit
+    t1, t2 = tr.valve_time_constant, tr.chamber_compliance / tr.valve_conductance
+    cmd = p = 0.0
+    for k in range(1, 20001):
+        cmd = T.valve_command(cmd, 0.2, 6e6, td.p, td, dt)
+        p = T.chamber_step(p, T.valve_flow(p, cmd, td.p), 0.0, td.p, dt)
+        if k % 2000 == 0:
+            t = k * dt
+            closed = 1 - (t1 * math.exp(-t / t1) - t2 * math.exp(-t / t2)) / (t1 - t2)
+            assert p / target == pytest.approx(closed, abs=2e-3)
+
+
+def test_valve_flow_limit_caps_sleeve_speed():
+    """A sleeve moving freely at full valve current cannot outrun the valve's flow:
+    its speed stays below Q_max / A_piston (+5 %: oil released by the decompressing
+    chamber adds a little while the pressure falls)."""
+    pl = _driving_plant(throttle=0.0)
+    pl.set_inputs(clutch_demand=0.0)
+    pl.step(150)
+    pl.set_inputs(valve_b_plus=1.0)
+    trace = np.zeros((40, len(S.OUTPUTS)))
+    pl.step(40, trace)
+    fork = trace[:, S.OUTPUT_INDEX["fork_b"]]
+    speed = np.abs(np.diff(fork)) / pl.tick
+    tr = pl.params.transmission
+    assert speed.max() <= 1.05 * tr.valve_max_flow / tr.piston_area
+    assert speed.max() > 0.3 * tr.valve_max_flow / tr.piston_area     # it did move fast
+
+
+def test_detent_holds_neutral_and_gears(td):
+    """Detent force is zero and restoring at neutral and both end positions."""
+    x_end = td.p[T.TP_XEND]
+    for x0 in (0.0, x_end * 0.999, -x_end * 0.999):
+        assert T.detent_force(x0 + 1e-5, td.p) < T.detent_force(x0 - 1e-5, td.p)
+
+
+def _driving_plant(gear=2, v=20.0, throttle=1.0):
+    pl = Plant()
+    pl.initialize(OperatingPoint(gear=gear, vehicle_speed=v, throttle=throttle))
+    pl.set_inputs(throttle=throttle, line_valve=1.0)
+    pl.step(300)
+    return pl
+
+
+def test_gear_cannot_be_pulled_out_under_load():
+    """Full load through the dog teeth: full valve pressure towards neutral leaves the
+    sleeve in gear (lock force mu |T_dog| / r_dog exceeds the piston force)."""
+    pl = _driving_plant()
+    pl.set_inputs(valve_b_plus=1.0)
+    pl.step(200)
+    assert pl.output("engaged_gear") == 2
+    assert abs(pl.output("dog_torque")) > 500
+    assert pl.output("fork_b") < -0.0075
+
+
+def test_gear_comes_out_once_torque_is_low():
+    """Clutch open, no torque: the same push takes the sleeve to neutral within 60 ms."""
+    pl = _driving_plant(throttle=0.0)
+    pl.set_inputs(clutch_demand=0.0, throttle=0.0)
+    pl.step(150)
+    pl.set_inputs(valve_b_plus=0.7)
+    trace = np.zeros((60, len(S.OUTPUTS)))
+    pl.step(60, trace)
+    fork = trace[:, S.OUTPUT_INDEX["fork_b"]]
+    gear = trace[:, S.OUTPUT_INDEX["engaged_gear"]]
+    assert gear[-1] == 0
+    assert fork.max() > -0.0025
+
+
+def test_interlock_blocks_a_second_rail_and_flags_it():
+    """Gear 2 engaged on rail B; pushing rail A towards 1st stops it at the edge of its
+    free travel (never reaching the ring), sets the INTERLOCK bit, gear 2 stays in."""
+    pl = _driving_plant(throttle=0.0)
+    pl.set_inputs(valve_a_minus=1.0)
+    trace = np.zeros((100, len(S.OUTPUTS)))
+    pl.step(100, trace)
+    fork_a = trace[:, S.OUTPUT_INDEX["fork_a"]]
+    assert fork_a.min() > -(pl.params.transmission.free_travel + 0.8e-3)
+    assert abs(fork_a.min()) < pl.params.transmission.block_position
+    assert int(pl.output("fault_flags")) & S.FAULT_INTERLOCK
+    assert pl.output("engaged_gear") == 2
