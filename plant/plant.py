@@ -48,7 +48,7 @@ from plant.vehicle import (VP_AERO, VP_BFRONT, VP_BMAX, VP_DDS, VP_JW, VP_KDS, V
                            rear_wheel_load, road_forces, slip_step, tyre_force)
 
 N_FACES = S.N_FACES_MAX
-CLASH_SLIP = 5.0          # rad/s at the idler: dog teeth meeting faster than this clash
+CLASH_SLIP = 20.0         # rad/s at the idler (~190 rpm): above, back-tapered dog teeth ratchet (clash)
 
 COUPLINGS = Layout("coupling_params", (("k1", 1), ("d1", 1), ("k2", 1), ("d2", 1)))
 CK1, CD1, CK2, CD2 = COUPLINGS.k1, COUPLINGS.d1, COUPLINGS.k2, COUPLINGS.d2
@@ -686,3 +686,32 @@ class Plant:
     @property
     def time(self) -> float:
         return float(self.xd[X_TIME])
+
+    # --- energy bookkeeping ------------------------------------------------------
+    def stored_energy(self) -> float:
+        """Kinetic energy of every inertia plus spring energy of every coupling, J."""
+        pd, xe, xd = self.data, self.xe, self.xd
+        ep, tb = pd.engine.p, pd.engine.tables
+        j_e = ep[E.P_J]
+        for i in range(int(ep[E.P_NCYL])):
+            phi = (xe[E.S_THETA] - tb.delta[i]) % E.FOUR_PI
+            j_e += ep[E.P_MOSC] * E.slider_crank(phi, ep[E.P_R], ep[E.P_LAM])[1] ** 2
+        cp, tp, vp, k = pd.clutch.p, pd.trans.p, pd.vehicle.p, pd.couplings
+        kinetic = 0.5 * (j_e * xe[E.S_OMEGA] ** 2 + cp[CP_JP] * xd[X_WCP] ** 2
+                         + cp[CP_JS] * xd[X_WCS] ** 2 + tp[TP_JIN] * xd[X_WIN] ** 2
+                         + tp[TP_JOUT] * xd[X_WOUT] ** 2
+                         + vp[VP_JW] * (xd[X_WL] ** 2 + xd[X_WR] ** 2)
+                         + vp[VP_MEQ] * xd[X_V] ** 2)
+        springs = 0.5 * (k[CK1] * xd[X_TW1] ** 2 + k[CK2] * xd[X_TW2] ** 2
+                         + 2.0 * vp[VP_KDS] * xd[X_TWDS] ** 2)
+        return float(kinetic + springs)
+
+    def energy_ledger(self) -> dict[str, float]:
+        """Work put in by engine and motor, and every dissipation/potential sink, J."""
+        xd = self.xd
+        return {"work_in": float(xd[X_EIN]), "clutch": float(xd[X_ECL]),
+                "synchronizers": float(xd[X_ESYNC]), "dog_engagement": float(xd[X_EDOG]),
+                "coupling_dampers": float(xd[X_EDAMP]), "gearbox_drag": float(xd[X_EDRAG]),
+                "tyre_slip": float(xd[X_ETYRE]), "aero": float(xd[X_EAERO]),
+                "rolling": float(xd[X_EROLL]), "brakes": float(xd[X_EBRAKE]),
+                "grade_potential": float(xd[X_EGRADE])}

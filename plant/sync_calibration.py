@@ -1,0 +1,320 @@
+"""Synchronisation-time calibration (thesis task 4): cone friction from sync-time targets.
+
+The manufacturer gives one synchronisation time per upshift (``sync_time_targets``,
+1-2 .. 6-7) for a *reference shift*; the synchronizer model has to meet them. The
+free parameter is each gear's cone friction coefficient ``cone_friction``.
+
+Reference shift g -> g+1 (:func:`simulate_reference_shift`): the gearbox has just
+left gear g, so it is in neutral with the clutch open, the vehicle at the speed
+where gear g turns the input shaft at ``sync_reference_speed`` and the input side
+(input shaft and clutch secondary) still spinning at that speed; line valve at
+``sync_reference_line_current``, no clutch, no throttle. At t = 0 the chamber valve
+that pushes gear g+1's sleeve goes to ``sync_reference_current`` and stays there.
+
+Synchronisation time: from cone contact (the first tick with cone torque) to the
+first tick where the cone slip is inside ``sync_stick_band`` (or gear g+1 is
+engaged). Both ends are refined below the 1 ms tick: contact where the sleeve
+passed the free travel, synchronism where the slip, extrapolated with the rate of
+the last two sliding ticks, enters the band.
+
+Calibration (:func:`calibrate`): t_sync = J dw sin(alpha) / (z F mu r_c) for the
+blocking phase, so t is affine in 1/mu (the short presync phase adds a nearly
+constant offset). The first guess scales mu by t_sim / t_target, then secant steps
+in 1/mu, where the secant is exact for an affine law. Only the cone of each
+upshift's target gear (2..n) is changed; no upshift ends in gear 1, so its cone
+stays as it is. Every candidate mu is rounded to :data:`SIGNIFICANT_DIGITS`
+significant digits before it is simulated, so the values a parameter file can carry
+are exactly the ones that were shown to meet the targets.
+
+Pure simulation: no file I/O, no printing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+from plant import signals as S
+from plant.errors import PlantError
+from plant.params import PlantParams, TransmissionParams
+from plant.plant import X_WCS, X_WIN, OperatingPoint, Plant
+
+SIGNIFICANT_DIGITS = 5
+MAX_PHASE_TIME = 1.0      # s, budget for reaching cone contact and again for synchronising
+CHUNK_TICKS = 50          # ticks simulated between checks for synchronism
+
+MU_RANGE: tuple[float, float] = next(
+    f.metadata["range"] for f in fields(TransmissionParams) if f.name == "cone_friction")
+
+_Y = S.OUTPUT_INDEX
+Y_TIME, Y_SLIP, Y_TORQUE, Y_GEAR = (_Y["time"], _Y["sync_slip"], _Y["sync_torque"],
+                                    _Y["engaged_gear"])
+
+
+class SyncCalibrationError(PlantError):
+    """A reference shift does not synchronise, or a target cannot be met."""
+
+
+@dataclass(frozen=True)
+class ReferenceShift:
+    """One simulated reference shift and its measured synchronisation.
+
+    ``trace`` row 0 holds the outputs at t = 0, row k those after tick k, up to the
+    end of the check chunk in which synchronism was found.
+    """
+
+    upshift_from: int
+    rail: int                 # rail of the new gear, 0..3 = A..D
+    side: int                 # -1 / +1 side of that rail
+    trace: np.ndarray
+    i_contact: int            # first row with cone torque
+    i_sync: int               # first row inside the stick band
+    t_contact: float          # s, sub-tick
+    t_sync: float             # s, sub-tick
+
+    @property
+    def gear(self) -> int:
+        return self.upshift_from + 1
+
+    @property
+    def sync_time(self) -> float:
+        return self.t_sync - self.t_contact
+
+    def column(self, name: str) -> np.ndarray:
+        """One output over the rows of the trace."""
+        return self.trace[:, _Y[name]]
+
+
+@dataclass(frozen=True)
+class ShiftCalibration:
+    """Outcome for one upshift; times in s."""
+
+    upshift_from: int
+    target: float
+    time_before: float
+    time_after: float
+    mu_before: float
+    mu_after: float
+    iterations: int           # simulations after the one with the starting value
+
+    @property
+    def gear(self) -> int:
+        return self.upshift_from + 1
+
+    @property
+    def label(self) -> str:
+        return f"{self.upshift_from}-{self.gear}"
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    params: PlantParams       # the input set with the calibrated cone_friction
+    shifts: tuple[ShiftCalibration, ...]
+    tolerance: float          # s
+
+
+# ---------------------------------------------------------------------------
+# Reference shift
+# ---------------------------------------------------------------------------
+
+
+def valve_input(rail: int, side: int) -> str:
+    """Name of the chamber valve input that pushes rail's sleeve towards side."""
+    return f"valve_{S.RAILS[rail]}_{'plus' if side > 0 else 'minus'}"
+
+
+def _reference_plant(params: PlantParams, upshift_from: int) -> Plant:
+    """A plant in the start state of the reference upshift from gear upshift_from."""
+    t, d, veh = params.transmission, params.driveline, params.vehicle
+    w_ref = t.sync_reference_speed
+    speed = w_ref / (d.gear_ratios[upshift_from - 1] * d.final_drive_ratio) * veh.wheel_radius
+    plant = Plant(params)
+    plant.initialize(OperatingPoint(gear=0, vehicle_speed=speed, engine_speed=w_ref,
+                                    clutch_closed=False, throttle=0.0))
+    # just out of gear g: the input side still turns at gear g's speed
+    plant.xd[X_WIN] = w_ref
+    plant.xd[X_WCS] = w_ref
+    plant.set_inputs(line_valve=t.sync_reference_line_current, clutch_demand=0.0,
+                     throttle=0.0)
+    g = upshift_from          # 0-based index of the new gear g+1
+    plant.set_input(valve_input(t.gear_rail[g], t.gear_side[g]), t.sync_reference_current)
+    return plant
+
+
+def simulate_reference_shift(params: PlantParams, upshift_from: int) -> ReferenceShift:
+    """Run the reference upshift upshift_from -> upshift_from+1 until synchronism."""
+    n_gears = len(params.driveline.gear_ratios)
+    if not 1 <= upshift_from < n_gears:
+        raise SyncCalibrationError(f"reference shift: no upshift from gear {upshift_from} "
+                                   f"(upshifts 1-2 .. {n_gears - 1}-{n_gears})")
+    t = params.transmission
+    g = upshift_from
+    rail, side = t.gear_rail[g], t.gear_side[g]
+    name = f"reference upshift {g}-{g + 1} (cone_friction of gear {g + 1} = " \
+           f"{t.cone_friction[g]:g})"
+    plant = _reference_plant(params, upshift_from)
+    n_phase = math.ceil(MAX_PHASE_TIME / plant.tick)
+    n_rows = 1 + CHUNK_TICKS * math.ceil(2 * n_phase / CHUNK_TICKS)
+    rows = np.zeros((n_rows, len(S.OUTPUTS)))
+    rows[0] = plant.y
+    # initialize wrote its outputs before the input side was spun up
+    rows[0, _Y["input_shaft_speed"]] = rows[0, _Y["clutch_secondary_speed"]] = \
+        t.sync_reference_speed
+    k, i_contact = 1, -1
+    while k < n_rows:
+        plant.step(CHUNK_TICKS, rows[k:k + CHUNK_TICKS])
+        k += CHUNK_TICKS
+        if i_contact < 0:
+            hit = np.flatnonzero(rows[1:k, Y_TORQUE] != 0.0)
+            if hit.size == 0:
+                if k - 1 >= n_phase:
+                    raise SyncCalibrationError(f"{name}: no cone contact within "
+                                               f"{MAX_PHASE_TIME:g} s")
+                continue
+            i_contact = 1 + int(hit[0])
+        seg = rows[i_contact + 1:k]
+        hit = np.flatnonzero((np.abs(seg[:, Y_SLIP]) <= t.sync_stick_band)
+                             | (seg[:, Y_GEAR] == g + 1))
+        if hit.size:
+            i_sync = i_contact + 1 + int(hit[0])
+            trace = rows[:k].copy()
+            return ReferenceShift(
+                upshift_from=g, rail=rail, side=side, trace=trace, i_contact=i_contact,
+                i_sync=i_sync,
+                t_contact=_contact_time(trace, i_contact, S.OUTPUT_INDEX[f"fork_{S.RAILS[rail]}"],
+                                        t.free_travel),
+                t_sync=_sync_time(trace, i_sync, i_contact, t.sync_stick_band))
+        if k - 1 - i_contact >= n_phase:
+            break
+    raise SyncCalibrationError(f"{name}: not synchronised within {MAX_PHASE_TIME:g} s of "
+                               "cone contact")
+
+
+def _contact_time(rows: np.ndarray, i: int, fork: int, x_free: float) -> float:
+    """When the sleeve passed the free travel within tick i (the cone then touches)."""
+    t0, t1 = rows[i - 1, Y_TIME], rows[i, Y_TIME]
+    x0, x1 = abs(rows[i - 1, fork]), abs(rows[i, fork])
+    if x0 <= x_free < x1:
+        return float(t0 + (t1 - t0) * (x_free - x0) / (x1 - x0))
+    return float(t0)          # contact not made by the sleeve's travel: tick resolution
+
+
+def _sync_time(rows: np.ndarray, i: int, i_contact: int, band: float) -> float:
+    """When the slip entered the stick band within tick i.
+
+    Row i reports the locked slip (0, Karnopp projects onto synchronism), not the
+    slip the band was entered with, so the crossing is extrapolated from the rate of
+    the last two sliding rows instead of interpolated towards row i.
+    """
+    t_prev, t_i = rows[i - 1, Y_TIME], rows[i, Y_TIME]
+    if i - 2 >= i_contact:
+        s2, s1 = abs(rows[i - 2, Y_SLIP]), abs(rows[i - 1, Y_SLIP])
+        rate = (s2 - s1) / (t_prev - rows[i - 2, Y_TIME])
+        if rate > 0.0:
+            return float(t_prev + min(t_i - t_prev, max(0.0, (s1 - band) / rate)))
+    return float(t_i)
+
+
+def reference_sync_time(params: PlantParams, upshift_from: int) -> float:
+    """Synchronisation time (s) of the reference upshift upshift_from -> upshift_from+1."""
+    return simulate_reference_shift(params, upshift_from).sync_time
+
+
+# ---------------------------------------------------------------------------
+# Calibration
+# ---------------------------------------------------------------------------
+
+
+def with_cone_friction(params: PlantParams, gear: int, mu: float) -> PlantParams:
+    """params with gear's (1-based) cone friction replaced by mu."""
+    values = list(params.transmission.cone_friction)
+    values[gear - 1] = float(mu)
+    return replace(params, transmission=replace(params.transmission, cone_friction=values))
+
+
+def round_significant(x: float, digits: int = SIGNIFICANT_DIGITS) -> float:
+    return float(f"{x:.{digits}g}")
+
+
+def _candidate(mu: float) -> float:
+    """A mu the parameter file allows and can carry exactly."""
+    lo, hi = MU_RANGE
+    return round_significant(min(hi, max(lo, mu)))
+
+
+def _next_mu(mu_a: float, t_a: float, mu_b: float, t_b: float, target: float) -> float:
+    """Secant step in 1/mu (t is affine in 1/mu); proportional step if it is degenerate."""
+    if mu_a == mu_b or t_a == t_b:
+        return _candidate(mu_b * t_b / target)
+    x_a, x_b = 1.0 / mu_a, 1.0 / mu_b
+    x = x_b - (t_b - target) * (x_b - x_a) / (t_b - t_a)
+    return _candidate(1.0 / x if x > 0.0 else math.inf)
+
+
+def _check_reachable(upshift_from: int, mu: float, t_sim: float, target: float,
+                     tolerance: float) -> None:
+    """t falls with mu: at a range limit on the wrong side the target is out of reach."""
+    lo, hi = MU_RANGE
+    g = upshift_from
+    head = (f"upshift {g}-{g + 1}: sync_time_targets[{g - 1}] = {target * 1e3:.1f} ms cannot "
+            f"be reached by the cone of gear {g + 1}")
+    if mu >= hi and t_sim > target + tolerance:
+        raise SyncCalibrationError(f"{head}: cone_friction at its upper limit {hi:g} still "
+                                   f"gives {t_sim * 1e3:.1f} ms")
+    if mu <= lo and t_sim < target - tolerance:
+        raise SyncCalibrationError(f"{head}: cone_friction at its lower limit {lo:g} still "
+                                   f"gives {t_sim * 1e3:.1f} ms")
+
+
+def calibrate_shift(params: PlantParams, upshift_from: int, tolerance: float = 0.002,
+                    max_iter: int = 10) -> ShiftCalibration:
+    """Cone friction of gear upshift_from+1 that meets its sync-time target."""
+    g = upshift_from
+    target = params.transmission.sync_time_targets[g - 1]
+
+    def sync_time(mu: float) -> float:
+        return reference_sync_time(with_cone_friction(params, g + 1, mu), g)
+
+    mu_start = params.transmission.cone_friction[g]
+    t_start = sync_time(mu_start)
+
+    def result(mu: float, t_sim: float, iterations: int) -> ShiftCalibration:
+        return ShiftCalibration(upshift_from=g, target=target, time_before=t_start,
+                                time_after=t_sim, mu_before=mu_start, mu_after=mu,
+                                iterations=iterations)
+
+    if abs(t_start - target) <= tolerance:
+        return result(mu_start, t_start, 0)
+    _check_reachable(g, mu_start, t_start, target, tolerance)
+    mu_a, t_a = mu_start, t_start
+    mu_b = _candidate(mu_a * t_a / target)
+    for it in range(1, max_iter + 1):
+        t_b = sync_time(mu_b)
+        if abs(t_b - target) <= tolerance:
+            return result(mu_b, t_b, it)
+        _check_reachable(g, mu_b, t_b, target, tolerance)
+        mu_a, t_a, mu_b = mu_b, t_b, _next_mu(mu_a, t_a, mu_b, t_b, target)
+    raise SyncCalibrationError(f"upshift {g}-{g + 1}: cone_friction of gear {g + 1} did not "
+                               f"converge to {target * 1e3:.1f} ms +- {tolerance * 1e3:g} ms "
+                               f"in {max_iter} iterations (last: {mu_a:g} gave {t_a * 1e3:.1f} ms)")
+
+
+def calibrate(params: PlantParams, tolerance: float = 0.002,
+              max_iter: int = 10) -> CalibrationResult:
+    """Calibrate every upshift's target-gear cone friction to its sync-time target.
+
+    tolerance: s. Upshifts are independent (shift g -> g+1 only sees gear g+1's cone),
+    so they are calibrated one after the other on the input set.
+    """
+    if not (math.isfinite(tolerance) and tolerance > 0.0):
+        raise SyncCalibrationError(f"calibrate: tolerance {tolerance!r} s must be > 0")
+    if max_iter < 1:
+        raise SyncCalibrationError(f"calibrate: max_iter {max_iter!r} must be >= 1")
+    n_gears = len(params.driveline.gear_ratios)
+    shifts = tuple(calibrate_shift(params, g, tolerance, max_iter) for g in range(1, n_gears))
+    new = params
+    for s in shifts:
+        new = with_cone_friction(new, s.gear, s.mu_after)
+    return CalibrationResult(params=new, shifts=shifts, tolerance=tolerance)
