@@ -118,3 +118,45 @@ def test_unreadable_file(tmp_path):
     with pytest.raises(ParameterError) as info:
         load_params(tmp_path / "nope.toml")
     assert "cannot be read" in str(info.value)
+
+
+def test_clutch_dynamic_friction_above_static_is_rejected():
+    err = _error(_edit(r"^(mu_dynamic = \{ value = )0.40", r"\g<1>0.50"))
+    assert err.key == "clutch.mu_dynamic"
+    assert "must not exceed mu_static" in str(err)
+
+
+def test_synchronizer_positions_must_be_ordered():
+    err = _error(_edit(r"^(dog_position = \{ value = )6.0", r"\g<1>3.0"))
+    assert err.key == "transmission.block_position"
+    assert "free_travel < block_position < dog_position < end_position" in str(err)
+
+
+def test_sync_targets_need_one_per_upshift():
+    err = _error(_edit(r"^(sync_time_targets = \{ values = \[)90, ", r"\1"))
+    assert err.key == "transmission.sync_time_targets"
+    assert "needs 6 entries" in str(err)
+
+
+def test_two_gears_on_one_rail_side_are_rejected():
+    err = _error(_edit(r"^gear_side = \{ values = \[-1, -1, 1, 1, -1, -1, 1\]",
+                       "gear_side = { values = [-1, -1, -1, 1, -1, -1, 1]"))
+    assert err.key == "transmission.gear_side"
+    assert "gear 3" in str(err)
+
+
+def test_negative_sleeve_mass_is_rejected():
+    err = _error(_edit(r"^(sleeve_mass = \{ value = )0.6", r"\1-0.6"))
+    assert err.key == "transmission.sleeve_mass"
+    assert "out of range" in str(err)
+
+
+def test_gear_count_must_agree_between_sections():
+    text = _edit(r"^(gear_ratios = \{ values = \[3.909, 2.438, 1.810, 1.458, 1.185, 0.967), "
+                 r"0.844\]", r"\1]")
+    text = text.replace("idler_inertias = { values = [0.0030, 0.0024, 0.0019, 0.0016, 0.0013, "
+                        "0.0011, 0.0010]", "idler_inertias = { values = [0.0030, 0.0024, 0.0019, "
+                        "0.0016, 0.0013, 0.0011]")
+    err = _error(text)
+    assert err.key == "transmission.gear_rail"
+    assert "7 entries for 6 gears" in str(err)
