@@ -143,6 +143,8 @@ class EngineTables(NamedTuple):
     """Array data of the engine kernel (SI units)."""
 
     delta: np.ndarray       # rad, gas-exchange TDC angle of each cylinder
+    sin_delta: np.ndarray   # sin(delta), cos(delta): cylinder phases by angle addition
+    cos_delta: np.ndarray
     map_w: np.ndarray       # rad/s, map speed axis (increasing)
     map_th: np.ndarray      # 1, map throttle axis
     map_na: np.ndarray      # N*m, NA indicated torque [speed, throttle]
@@ -242,7 +244,7 @@ def pack_engine(params: PlantParams) -> EngineData:
     delta = np.zeros(N_CYL_MAX)
     delta[:g.cylinders] = firing_tdc_angles(g)
     tables = EngineTables(
-        delta=delta, map_w=map_w, map_th=map_th,
+        delta=delta, sin_delta=np.sin(delta), cos_delta=np.cos(delta), map_w=map_w, map_th=map_th,
         map_na=np.ascontiguousarray(map_na), map_tc=np.ascontiguousarray(map_tc),
         fl_na_ind=fl_na_ind, fl_eff=fl_eff,
         retard_x=iv.retard_efficiency.x.copy(), retard_y=iv.retard_efficiency.y.copy())
@@ -262,15 +264,21 @@ def pt1(y: float, u: float, tau: float, dt: float) -> float:
 
 @numba.njit(cache=True)
 def slider_crank(phi: float, r: float, lam: float) -> tuple[float, float, float]:
+    """Exact slider-crank kinematics at crank angle phi; see :func:`slider_crank_sc`."""
+    return slider_crank_sc(math.sin(phi), math.cos(phi), r, lam)
+
+
+@numba.njit(cache=True)
+def slider_crank_sc(sn: float, cs: float, r: float, lam: float) -> tuple[float, float, float]:
     """Exact slider-crank kinematics: s, ds/dphi, d2s/dphi2 (m, m/rad, m/rad^2).
 
     s = r (1 + 1/lam - cos phi - sqrt(1 - lam^2 sin^2 phi)/lam)          (eq. 30)
     ds/dphi = r (sin phi + lam sin 2phi / (2 w))                         (eqs. 49, 50)
     d2s/dphi2 = r (cos phi + lam cos 2phi / w + lam^3 sin^2 2phi / (4 w^3))
     with w = sqrt(1 - lam^2 sin^2 phi); lam = crank radius / conrod length.
+    Takes sin(phi), cos(phi) so a caller can get every cylinder's from one sin/cos of
+    the crank angle by the angle-addition rule.
     """
-    sn = math.sin(phi)
-    cs = math.cos(phi)
     s2 = 2.0 * sn * cs
     c2 = cs * cs - sn * sn
     w = math.sqrt(1.0 - lam * lam * sn * sn)
@@ -506,11 +514,15 @@ def engine_substep(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
     m_comb = 0.0
     m_ind = 0.0
     j_osc = 0.0
+    sin_t, cos_t = math.sin(theta), math.cos(theta)
     for i in range(n):
         phi = theta - tb.delta[i]
         if phi < 0.0:
             phi += FOUR_PI
-        s, ds, dds = slider_crank(phi, r, lam)
+        # sin/cos(theta - delta_i) by angle addition: one sin/cos for all cylinders
+        sn = sin_t * tb.cos_delta[i] - cos_t * tb.sin_delta[i]
+        cs = cos_t * tb.cos_delta[i] + sin_t * tb.sin_delta[i]
+        s, ds, dds = slider_crank_sc(sn, cs, r, lam)
         tm = m_osc * ds * dds * omega * omega           # eq. 31 via eqs. 49-50
         pc = cylinder_pressure(phi, s, x[S_P0 + i], p)
         tg = (pc - p[P_PAMB]) * p[P_AREA] * ds         # eq. 36, crankcase at ambient

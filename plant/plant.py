@@ -35,7 +35,7 @@ from plant.friction import ground_friction, karnopp, lock_speeds, stick_torque
 from plant.layout import Layout
 from plant.tables import interp1_clamped
 from plant.params import PlantParams, load_params
-from plant.transmission import (N_RAILS, TP_AREA, TP_CDRAG, TP_FD, TP_FS, TP_IFD, TP_JIN,
+from plant.transmission import (N_RAILS, TP_AREA, TP_TAUV, TP_CDRAG, TP_FD, TP_FS, TP_IFD, TP_JIN,
                                 TP_JOUT, TP_MUDOG, TP_RDOG, TP_SBAND, TP_SRATIO, TP_XDOG,
                                 TP_XEND, TP_XFREE, TS_ENGAGED, TS_IDX, TS_LOWP, TS_OWNER,
                                 TS_CM, TS_CP, TS_PLINE, TS_PM, TS_PP, TS_SSLIP, TS_STORQUE, TS_TDOG,
@@ -230,10 +230,11 @@ def _hydraulics_step(xt: np.ndarray, u: np.ndarray, td: TransmissionData, dt: fl
     p_line = xt[TS_PLINE]
     area = p[TP_AREA]
     q_use = 0.0
+    lag = 1.0 - math.exp(-dt / p[TP_TAUV])
     for r in range(N_RAILS):
         v = xt[TS_V + r]
-        xt[TS_CM + r] = valve_command(xt[TS_CM + r], u[I_VALVE0 + 2 * r], p_line, p, td, dt)
-        xt[TS_CP + r] = valve_command(xt[TS_CP + r], u[I_VALVE0 + 2 * r + 1], p_line, p, td, dt)
+        xt[TS_CM + r] = valve_command(xt[TS_CM + r], u[I_VALVE0 + 2 * r], p_line, td, lag)
+        xt[TS_CP + r] = valve_command(xt[TS_CP + r], u[I_VALVE0 + 2 * r + 1], p_line, td, lag)
         q_m = valve_flow(xt[TS_PM + r], xt[TS_CM + r], p)
         q_p = valve_flow(xt[TS_PP + r], xt[TS_CP + r], p)
         xt[TS_PM + r] = chamber_step(xt[TS_PM + r], q_m, -area * v, p, dt)

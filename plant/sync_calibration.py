@@ -152,44 +152,59 @@ def simulate_reference_shift(params: PlantParams, upshift_from: int) -> Referenc
     t = params.transmission
     g = upshift_from
     rail, side = t.gear_rail[g], t.gear_side[g]
-    name = f"reference upshift {g}-{g + 1} (cone_friction of gear {g + 1} = " \
-           f"{t.cone_friction[g]:g})"
-    plant = _reference_plant(params, upshift_from)
+    rows, i_contact, i_sync = _run_to_synchronism(_reference_plant(params, g), params, g)
+    fork = _Y[f"fork_{S.RAILS[rail]}"]
+    return ReferenceShift(
+        upshift_from=g, rail=rail, side=side, trace=rows, i_contact=i_contact, i_sync=i_sync,
+        t_contact=_contact_time(rows, i_contact, fork, t.free_travel),
+        t_sync=_sync_time(rows, i_sync, i_contact, t.sync_stick_band))
+
+
+def _first(mask: np.ndarray, offset: int) -> int:
+    """offset + index of the first True in mask, or -1."""
+    hit = np.flatnonzero(mask)
+    return offset + int(hit[0]) if hit.size else -1
+
+
+def _run_to_synchronism(plant: Plant, params: PlantParams,
+                        g: int) -> tuple[np.ndarray, int, int]:
+    """Trace rows, first row with cone torque, first row in the stick band.
+
+    Steps in chunks so a shift costs only its own length; reaching contact and
+    synchronising get MAX_PHASE_TIME each.
+    """
+    t = params.transmission
     n_phase = math.ceil(MAX_PHASE_TIME / plant.tick)
-    n_rows = 1 + CHUNK_TICKS * math.ceil(2 * n_phase / CHUNK_TICKS)
-    rows = np.zeros((n_rows, len(S.OUTPUTS)))
+    rows = np.zeros((1 + CHUNK_TICKS * math.ceil(2 * n_phase / CHUNK_TICKS), len(S.OUTPUTS)))
     rows[0] = plant.y
     # initialize wrote its outputs before the input side was spun up
-    rows[0, _Y["input_shaft_speed"]] = rows[0, _Y["clutch_secondary_speed"]] = \
-        t.sync_reference_speed
+    rows[0, _Y["input_shaft_speed"]] = t.sync_reference_speed
+    rows[0, _Y["clutch_secondary_speed"]] = t.sync_reference_speed
     k, i_contact = 1, -1
-    while k < n_rows:
+    while k < len(rows):
         plant.step(CHUNK_TICKS, rows[k:k + CHUNK_TICKS])
         k += CHUNK_TICKS
         if i_contact < 0:
-            hit = np.flatnonzero(rows[1:k, Y_TORQUE] != 0.0)
-            if hit.size == 0:
-                if k - 1 >= n_phase:
-                    raise SyncCalibrationError(f"{name}: no cone contact within "
-                                               f"{MAX_PHASE_TIME:g} s")
-                continue
-            i_contact = 1 + int(hit[0])
+            i_contact = _first(rows[1:k, Y_TORQUE] != 0.0, 1)
+        if i_contact < 0:
+            if k - 1 >= n_phase:
+                raise SyncCalibrationError(f"{_describe(params, g)}: no cone contact within "
+                                           f"{MAX_PHASE_TIME:g} s")
+            continue
         seg = rows[i_contact + 1:k]
-        hit = np.flatnonzero((np.abs(seg[:, Y_SLIP]) <= t.sync_stick_band)
-                             | (seg[:, Y_GEAR] == g + 1))
-        if hit.size:
-            i_sync = i_contact + 1 + int(hit[0])
-            trace = rows[:k].copy()
-            return ReferenceShift(
-                upshift_from=g, rail=rail, side=side, trace=trace, i_contact=i_contact,
-                i_sync=i_sync,
-                t_contact=_contact_time(trace, i_contact, S.OUTPUT_INDEX[f"fork_{S.RAILS[rail]}"],
-                                        t.free_travel),
-                t_sync=_sync_time(trace, i_sync, i_contact, t.sync_stick_band))
+        i_sync = _first((np.abs(seg[:, Y_SLIP]) <= t.sync_stick_band)
+                        | (seg[:, Y_GEAR] == g + 1), i_contact + 1)
+        if i_sync >= 0:
+            return rows[:k].copy(), i_contact, i_sync
         if k - 1 - i_contact >= n_phase:
             break
-    raise SyncCalibrationError(f"{name}: not synchronised within {MAX_PHASE_TIME:g} s of "
-                               "cone contact")
+    raise SyncCalibrationError(f"{_describe(params, g)}: not synchronised within "
+                               f"{MAX_PHASE_TIME:g} s of cone contact")
+
+
+def _describe(params: PlantParams, g: int) -> str:
+    mu = params.transmission.cone_friction[g]
+    return f"reference upshift {g}-{g + 1} (cone_friction of gear {g + 1} = {mu:g})"
 
 
 def _contact_time(rows: np.ndarray, i: int, fork: int, x_free: float) -> float:

@@ -172,12 +172,15 @@ def line_pressure_step(p_line: float, i_line: float, q_use: float, p: np.ndarray
 
 
 @numba.njit(cache=True)
-def valve_command(cmd: float, current: float, p_line: float, p: np.ndarray,
-                  td: TransmissionData, dt: float) -> float:
-    """Pressure the valve regulates to (Pa) after dt: the current characteristic, at
-    most line pressure, through the spool's first-order response tau_valve."""
+def valve_command(cmd: float, current: float, p_line: float, td: TransmissionData,
+                  lag: float) -> float:
+    """Pressure the valve regulates to (Pa) after one step: the current characteristic,
+    at most line pressure, through the spool's first-order response.
+
+    lag: 1 - exp(-dt/tau_valve), the exact PT1 factor of the step (same for all valves).
+    """
     target = min(interp1_clamped(td.valve_x, td.valve_y, current), p_line)
-    return cmd + (target - cmd) * (1.0 - math.exp(-dt / p[TP_TAUV]))
+    return cmd + (target - cmd) * lag
 
 
 @numba.njit(cache=True)

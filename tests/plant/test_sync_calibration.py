@@ -20,9 +20,11 @@ from plant.transmission import TP_JIN
 
 TOL = 0.002     # s, the thesis task's 2 ms
 
+# A reference shift is ~0.1 s of plant time: a few ms compiled, ~0.3 s interpreted. The
+# single shifts run in both modes; whole calibrations (~20 shifts) only compiled.
 jit_only = pytest.mark.skipif(
     os.environ.get("NUMBA_DISABLE_JIT") == "1",
-    reason="each reference shift simulates ~0.1 s of plant time; minutes when interpreted")
+    reason="a calibration simulates some 20 reference shifts: ~10 s interpreted")
 
 
 def _with_transmission(params, **changes):
@@ -33,7 +35,7 @@ def _upshifts(params):
     return range(1, len(params.driveline.gear_ratios))
 
 
-# --- fast: argument checks, both modes ------------------------------------------------
+# --- argument checks ---------------------------------------------------------------
 
 
 def test_reference_shift_rejects_a_gear_without_upshift(params):
@@ -57,14 +59,12 @@ def test_candidates_are_rounded_and_kept_in_the_parameter_range():
 # --- simulation ---------------------------------------------------------------------
 
 
-@jit_only
 def test_shipped_default_meets_every_sync_time_target(params):
     targets = params.transmission.sync_time_targets
     times = [reference_sync_time(params, g) for g in _upshifts(params)]
     assert times == pytest.approx(targets, abs=TOL)
 
 
-@jit_only
 def test_reference_sync_time_matches_the_cone_closed_form(params):
     """t = J dw sin(alpha) / (z F mu r_c), each term taken from the plant's outputs.
 
@@ -124,7 +124,6 @@ def test_calibration_brings_perturbed_cones_back_to_the_targets(params):
     assert mu[1:] == pytest.approx(t.cone_friction[1:], rel=0.05)
 
 
-@jit_only
 def test_too_short_target_names_the_gear(params):
     targets = list(params.transmission.sync_time_targets)
     targets[0] = 0.010            # the smallest target a file may give; 1-2 needs ~14 ms
@@ -135,7 +134,6 @@ def test_too_short_target_names_the_gear(params):
         calibrate(bad)
 
 
-@jit_only
 def test_too_long_target_names_the_gear(params):
     targets = list(params.transmission.sync_time_targets)
     targets[2] = 0.9              # 3-4 needs ~160 ms at the lower limit
@@ -144,3 +142,12 @@ def test_too_long_target_names_the_gear(params):
             r"^upshift 3-4: sync_time_targets\[2\] = 900\.0 ms cannot be reached by the cone "
             r"of gear 4: cone_friction at its lower limit 0\.02 still gives \d+\.\d ms$")):
         calibrate_shift(bad, 3)
+
+
+@jit_only
+def test_a_shift_that_does_not_synchronise_within_1_s_is_an_error(params):
+    slow = _with_transmission(params, cone_friction=[0.001] * 7)   # below the file's range
+    with pytest.raises(SyncCalibrationError) as err:
+        reference_sync_time(slow, 3)
+    assert str(err.value) == ("reference upshift 3-4 (cone_friction of gear 4 = 0.001): not "
+                              "synchronised within 1 s of cone contact")

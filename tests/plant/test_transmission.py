@@ -74,7 +74,7 @@ def test_chamber_pressure_follows_spool_and_conductance_lags(params, td):
     t1, t2 = tr.valve_time_constant, tr.chamber_compliance / tr.valve_conductance
     cmd = p = 0.0
     for k in range(1, 20001):
-        cmd = T.valve_command(cmd, 0.2, 6e6, td.p, td, dt)
+        cmd = T.valve_command(cmd, 0.2, 6e6, td, 1 - math.exp(-dt / t1))
         p = T.chamber_step(p, T.valve_flow(p, cmd, td.p), 0.0, td.p, dt)
         if k % 2000 == 0:
             t = k * dt
