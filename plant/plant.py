@@ -579,10 +579,15 @@ class Plant:
 
     IDLE_SPEED = 800.0 * math.pi / 30.0
 
-    def __init__(self, params: PlantParams | None = None) -> None:
+    def __init__(self, params: PlantParams | None = None, substeps: int | None = None) -> None:
+        """substeps: override the parameter file's substeps per tick (offline runs that
+        trade crank resolution for speed; see the convergence study)."""
         self.params = params if params is not None else load_params()
         self.data = pack_plant(self.params)
-        self.n_sub = self.params.plant.substeps_per_tick
+        if substeps is not None and not 1 <= substeps <= 1000:
+            raise ParameterError("Plant()", "substeps", f"value {substeps} out of range "
+                                 "[1, 1000]")
+        self.n_sub = substeps or self.params.plant.substeps_per_tick
         self.tick = self.params.plant.tick
         self.dt = self.tick / self.n_sub
         self.xe = E.new_engine_state()

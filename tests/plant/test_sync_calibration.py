@@ -24,7 +24,8 @@ TOL = 0.002     # s, the thesis task's 2 ms
 # single shifts run in both modes; whole calibrations (~20 shifts) only compiled.
 jit_only = pytest.mark.skipif(
     os.environ.get("NUMBA_DISABLE_JIT") == "1",
-    reason="a calibration simulates some 20 reference shifts: ~10 s interpreted")
+    reason="long simulation (a calibration's ~20 reference shifts, or 1 s to a timeout): "
+           "~10 s interpreted")
 
 
 def _with_transmission(params, **changes):
