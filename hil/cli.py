@@ -6,10 +6,12 @@ import argparse
 import logging
 import sys
 
+from hil.commands import calibrate_sync as calibrate_sync_cmd
 from hil.commands import engine as engine_cmd
+from hil.commands import simulate as simulate_cmd
 from plant.errors import PlantError
 
-COMMANDS = (engine_cmd,)
+COMMANDS = (engine_cmd, calibrate_sync_cmd, simulate_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

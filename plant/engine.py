@@ -15,7 +15,8 @@ Mean-value parts: indicated torque maps for the naturally aspirated and the turb
 share (5.2.1.6, eq. 52), looked up with the speed averaged over the last 720 deg
 (5.2.1.7); friction from the mechanical efficiency with the 2/3 speed + 1/3 load
 split (eqs. 45-48); throttle actuator, intake filling and turbo PT1 (5.2.1.8,
-eq. 53). The dead time of half a crank revolution is physical here: a cylinder
+eq. 53). Falling boost uses at most the wastegate's time constant: closing the
+throttle opens the diverter valve, as on any turbo petrol engine. The dead time of half a crank revolution is physical here: a cylinder
 latches its charge at BDC (start of compression) and fires 180 deg later. Spark
 retard, ignition cut and the rev limiter act at the cylinder's firing TDC, i.e.
 within one combustion. The crank is a lumped inertia plus the exact
@@ -503,8 +504,13 @@ def engine_substep(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
     eturbo = _clip01(u[U_ETURBO])
     load_na = min(1.0, max(0.0, x[S_MNA] / fl_na))
     x[S_MNA] = pt1(x[S_MNA], m_na_map, filling_time_constant(omega_avg, load_na, p), dt)
-    x[S_MTC] = pt1(x[S_MTC], m_tc_map * (1.0 - wastegate),
-                   turbo_time_constant(omega_avg, load_na, wastegate, eturbo, p), dt)
+    m_tc_target = m_tc_map * (1.0 - wastegate)
+    tau_tc = turbo_time_constant(omega_avg, load_na, wastegate, eturbo, p)
+    if m_tc_target < x[S_MTC]:
+        # boost falls: the diverter (blow-off) valve of a turbo petrol engine dumps it
+        # as fast as an open wastegate when the throttle closes
+        tau_tc = min(tau_tc, p[P_TAUTCWG])
+    x[S_MTC] = pt1(x[S_MTC], m_tc_target, tau_tc, dt)
     x[S_MEM] = emotor_step(x[S_MEM], u[U_EM], omega, pe, dt)
 
     # --- cylinder-resolved torques at the current crank angle ------------------

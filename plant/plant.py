@@ -557,6 +557,17 @@ def plant_run(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, u: np.ndarray,
             trace[k, :] = y
 
 
+@numba.njit(cache=True)
+def plant_play(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, u: np.ndarray,
+               y: np.ndarray, scratch: np.ndarray, pd: PlantData, n_sub: int, dt: float,
+               schedule: np.ndarray, trace: np.ndarray) -> None:
+    """One tick per row of schedule (inputs), outputs of each tick into trace."""
+    for k in range(schedule.shape[0]):
+        u[:] = schedule[k]
+        plant_tick(xe, xd, xt, u, y, scratch, pd, n_sub, dt)
+        trace[k, :] = y
+
+
 # ---------------------------------------------------------------------------
 # The Plant object
 # ---------------------------------------------------------------------------
@@ -664,6 +675,17 @@ class Plant:
         plant_run(self.xe, self.xd, self.xt, self.u, self.y, self.scratch, self.data,
                   self.n_sub, self.dt, n_ticks, self._no_trace if trace is None else trace)
         return self.y
+
+    def play(self, schedule: np.ndarray, trace: np.ndarray) -> None:
+        """One tick per row of ``schedule`` (n_ticks x n_inputs, SI), outputs into
+        ``trace`` (n_ticks x n_outputs): an offline run without per-tick Python."""
+        if self._state != "initialized":
+            raise PlantStateError(f"play: plant is {self._state}, call initialize() first")
+        if schedule.shape[1] != self.u.shape[0] or trace.shape != (schedule.shape[0],
+                                                                    self.y.shape[0]):
+            raise ValueError("play: schedule must be (n, n_inputs) and trace (n, n_outputs)")
+        plant_play(self.xe, self.xd, self.xt, self.u, self.y, self.scratch, self.data,
+                   self.n_sub, self.dt, np.ascontiguousarray(schedule, dtype=float), trace)
 
     def terminate(self) -> None:
         self._state = "terminated"
