@@ -33,7 +33,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,7 +42,7 @@ import numpy as np
 
 from plant import signals as S
 from plant.errors import ParameterError, PlantStateError
-from plant.params import PlantParams
+from plant.params import PlantParams, parse_toml, read_text_file
 from plant.plant import OperatingPoint, Plant
 from plant.units import UNITS
 
@@ -110,20 +109,12 @@ class ScenarioResult:
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file."""
-    src = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as err:
-        raise ParameterError(src, "<file>", f"cannot be read: {err}") from err
-    return parse_scenario(text, src)
+    return parse_scenario(read_text_file(path), str(path))
 
 
 def parse_scenario(text: str, src: str = "<string>") -> Scenario:
     """Parse scenario TOML text; ``src`` names it in errors."""
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ParameterError(src, "<toml>", f"is not valid TOML: {err}") from err
+    doc = parse_toml(text, src)
     _check_keys(doc, SECTIONS, "", src, what="section")
     head = _table(doc, "scenario", src)
     _check_keys(head, SCENARIO_KEYS, "scenario", src)

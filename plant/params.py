@@ -480,27 +480,33 @@ class PlantParams:
 # ---------------------------------------------------------------------------
 
 
+def read_text_file(path: str | Path) -> str:
+    """A UTF-8 text file's content; an unreadable file is a ParameterError naming it."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise ParameterError(str(path), "<file>", f"cannot be read: {err}") from err
+
+
+def parse_toml(text: str, src: str) -> dict:
+    """TOML text as a dict; invalid TOML is a ParameterError naming ``src``."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ParameterError(src, "<toml>", f"is not valid TOML: {err}") from err
+
+
 def load_params(path: str | Path | None = None) -> PlantParams:
     """Load and validate a parameter file (default: the packaged sportscar set)."""
     if path is None:
         ref = resources.files("plant.data").joinpath(DEFAULT_PARAMS)
-        src = f"plant/data/{DEFAULT_PARAMS}"
-        text = ref.read_text(encoding="utf-8")
-    else:
-        src = str(path)
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except OSError as err:
-            raise ParameterError(src, "<file>", f"cannot be read: {err}") from err
-    return parse_params(text, src)
+        return parse_params(ref.read_text(encoding="utf-8"), f"plant/data/{DEFAULT_PARAMS}")
+    return parse_params(read_text_file(path), str(path))
 
 
 def parse_params(text: str, src: str = "<string>") -> PlantParams:
     """Parse TOML text into :class:`PlantParams`; ``src`` names it in errors."""
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ParameterError(src, "<toml>", f"is not valid TOML: {err}") from err
+    doc = parse_toml(text, src)
     doc.pop("meta", None)
     sections = {f.name: f.type for f in fields(PlantParams) if f.name != "source"}
     hints = get_type_hints(PlantParams)

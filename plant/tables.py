@@ -12,25 +12,6 @@ import numpy as np
 
 
 @numba.njit(cache=True)
-def interp1_clamped(xa: np.ndarray, ya: np.ndarray, x: float) -> float:
-    """Linear interpolation in a strictly increasing table, held at the ends."""
-    n = xa.shape[0]
-    if x <= xa[0]:
-        return ya[0]
-    if x >= xa[n - 1]:
-        return ya[n - 1]
-    lo, hi = 0, n - 1
-    while hi - lo > 1:
-        mid = (lo + hi) >> 1
-        if xa[mid] <= x:
-            lo = mid
-        else:
-            hi = mid
-    f = (x - xa[lo]) / (xa[hi] - xa[lo])
-    return ya[lo] + f * (ya[hi] - ya[lo])
-
-
-@numba.njit(cache=True)
 def _bracket(xa: np.ndarray, x: float) -> tuple[int, float]:
     """Index lo and fraction f with x = xa[lo] + f (xa[lo+1]-xa[lo]), clamped."""
     n = xa.shape[0]
@@ -57,3 +38,10 @@ def interp2_clamped(xa: np.ndarray, ya: np.ndarray, z: np.ndarray,
     z0 = z[i, j] + fy * (z[i, j + 1] - z[i, j])
     z1 = z[i + 1, j] + fy * (z[i + 1, j + 1] - z[i + 1, j])
     return z0 + fx * (z1 - z0)
+
+
+@numba.njit(cache=True)
+def interp1_clamped(xa: np.ndarray, ya: np.ndarray, x: float) -> float:
+    """Linear interpolation in a strictly increasing table, held at the ends."""
+    i, f = _bracket(xa, x)
+    return ya[i] + f * (ya[i + 1] - ya[i])
