@@ -27,6 +27,7 @@ UNITS: dict[str, tuple[str, float]] = {
     "rad/s": ("rad/s", 1.0),
     "rpm": ("rad/s", math.pi / 30.0),
     "N*m": ("N*m", 1.0),
+    "Nm": ("N*m", 1.0),
     "W": ("W", 1.0),
     "kW": ("W", 1e3),
     "Pa": ("Pa", 1.0),
@@ -52,6 +53,7 @@ UNITS: dict[str, tuple[str, float]] = {
     "km/h": ("m/s", 1.0 / 3.6),
     "m/s^2": ("m/s^2", 1.0),
     "kg/m^3": ("kg/m^3", 1.0),
+    "": ("1", 1.0),          # DBC signals without a unit: counts, enums, flags
 }
 
 RPM = math.pi / 30.0  # rad/s per rpm
