@@ -1,0 +1,56 @@
+"""The one place a CAN bus is built: python-can's ``can.Bus(**config)``.
+
+Every python-can interface works unchanged (socketcan, virtual, udp_multicast, pcan,
+vector, kvaser, ...), and so do python-can's configuration file (``~/.can``) and
+environment variables (CAN_INTERFACE, CAN_CHANNEL, CAN_BITRATE): what the command
+line leaves out, python-can fills in. The server receives the bus object (dependency
+injection), so tests hand it a virtual bus.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import can
+
+from hil.errors import HilError
+
+log = logging.getLogger(__name__)
+
+VIRTUAL_RX_QUEUE = 10000    # frames; python-can's virtual default is unbounded
+
+
+class BusOpenError(HilError, OSError):
+    """The bus could not be opened."""
+
+
+def bus_config(interface: str | None, channel: str | None, fd: bool,
+               bitrate: int | None = None, data_bitrate: int | None = None,
+               extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Keyword arguments for can.Bus; None values are left to python-can's config."""
+    cfg: dict[str, Any] = {"fd": fd}
+    if interface:
+        cfg["interface"] = interface
+    if channel:
+        cfg["channel"] = channel
+    if bitrate:
+        cfg["bitrate"] = bitrate
+    if data_bitrate:
+        cfg["data_bitrate"] = data_bitrate
+    if interface == "virtual":
+        cfg.setdefault("rx_queue_size", VIRTUAL_RX_QUEUE)
+    cfg.update(extra or {})
+    return cfg
+
+
+def open_bus(**config: Any) -> can.BusABC:
+    """can.Bus(**config), with a clear error naming interface and channel."""
+    try:
+        bus = can.Bus(**config)
+    except (can.CanError, OSError, ValueError, ImportError) as err:
+        where = f"interface={config.get('interface', '<from python-can config>')}, " \
+                f"channel={config.get('channel', '<from python-can config>')}"
+        raise BusOpenError(f"cannot open the CAN bus ({where}): {err}") from err
+    log.info("bus open: %s", bus.channel_info)
+    return bus

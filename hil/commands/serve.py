@@ -1,0 +1,110 @@
+"""``amt-hil serve``: run the plant as a CAN node, in real time or in lockstep.
+
+The bus comes from python-can: ``--interface`` and ``--channel`` (plus bit rates)
+go to ``can.Bus``; whatever is left out comes from python-can's config file or
+environment (CAN_INTERFACE, CAN_CHANNEL, ...), so every python-can interface works.
+SIGINT/SIGTERM end the loop after the current tick; the log is closed complete and
+a summary of ticks, overruns and supervision counters is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+
+from hil.bus import bus_config, open_bus
+from hil.clock import RealTimeClock, VirtualClock, try_realtime_priority
+from hil.errors import HilError
+from hil.mapping import load_contract
+from hil.server import PlantServer, ServerConfig
+from plant.params import load_params
+from plant.plant import OperatingPoint, Plant
+from plant.units import UNITS
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("serve", help="run the plant as a CAN node (HIL server)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--interface", default=None, help="python-can interface: socketcan, "
+                   "virtual, udp_multicast, pcan, vector, ... [python-can config]")
+    p.add_argument("--channel", default=None, help="channel, e.g. vcan0, can0 [python-can config]")
+    p.add_argument("--fd", action=argparse.BooleanOptionalAction, default=True,
+                   help="open the bus for CAN FD (the shipped DBC needs it) [on]")
+    p.add_argument("--bitrate", type=int, default=None, help="nominal bit rate, bit/s")
+    p.add_argument("--data-bitrate", type=int, default=None, help="CAN FD data bit rate, bit/s")
+    p.add_argument("--params", default=None, help="plant parameter file [built-in]")
+    p.add_argument("--dbc", default=None, help="DBC file [dbc/powertrain.dbc]")
+    p.add_argument("--mapping", default=None, help="plant<->DBC mapping TOML [built-in]")
+    p.add_argument("--e2e", default=None, help="E2E sidecar [<dbc stem>.e2e.toml if present]")
+    p.add_argument("--log", default=None, metavar="FILE",
+                   help="log every frame: .log (candump), .asc or .blf")
+    p.add_argument("--log-max-bytes", type=int, default=None, help="rotate the log at this size")
+    p.add_argument("--log-retention", type=int, default=None, help="keep this many rotated logs")
+    p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    p.add_argument("--lockstep", action="store_true",
+                   help="virtual clock: as fast as possible, deterministic (no wall clock)")
+    p.add_argument("--max-overruns", type=int, default=None,
+                   help="abort when more ticks than this start a full period late")
+    p.add_argument("--realtime-priority", type=int, default=None, metavar="PRIO",
+                   help="SCHED_FIFO priority (needs root or CAP_SYS_NICE)")
+    p.add_argument("--cpu", type=int, action="append", default=None,
+                   help="pin to this CPU (repeatable)")
+    p.add_argument("--gear", type=int, default=1, help="initial gear [1]")
+    p.add_argument("--speed", type=float, default=0.0, help="initial vehicle speed, km/h [0]")
+    p.add_argument("--engine-speed", type=float, default=None,
+                   help="initial engine speed, rpm [idle, or from gear and speed]")
+    p.add_argument("--summary-json", default=None, help="also write the summary as JSON here")
+    p.set_defaults(func=run)
+
+
+def _operating_point(args: argparse.Namespace) -> OperatingPoint:
+    v = args.speed * UNITS["km/h"][1]
+    w = None if args.engine_speed is None else args.engine_speed * UNITS["rpm"][1]
+    closed = args.gear > 0 and v > 0.5
+    return OperatingPoint(gear=args.gear, vehicle_speed=v, engine_speed=w,
+                          clutch_closed=closed if w is None else False)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.recorder import Recorder
+
+    contract = load_contract(args.dbc, args.mapping, args.e2e)
+    plant = Plant(load_params(args.params))
+    plant.initialize(_operating_point(args))
+    bus = open_bus(**bus_config(args.interface, args.channel, args.fd, args.bitrate,
+                                args.data_bitrate))
+    recorder = None
+    if args.log:
+        recorder = Recorder(args.log, max_bytes=args.log_max_bytes,
+                            retention=args.log_retention, channel=args.channel or "can0")
+    clock = VirtualClock(plant.tick) if args.lockstep else RealTimeClock(plant.tick)
+    if not args.lockstep:
+        try_realtime_priority(args.realtime_priority, set(args.cpu) if args.cpu else None)
+    server = PlantServer(plant, bus, contract, clock, recorder,
+                         ServerConfig(max_overruns=args.max_overruns))
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: server.stop())
+    print(f"serving on {bus.channel_info} ({'lockstep' if args.lockstep else 'real time'}),"
+          f" {len(contract.rx)} messages in, {len(contract.tx)} out; Ctrl-C to stop",
+          file=sys.stderr, flush=True)
+    code = 0
+    try:
+        server.run(args.duration)
+    except HilError as err:
+        print(f"amt-hil serve: {err}", file=sys.stderr)
+        code = 3
+    finally:
+        if recorder is not None:
+            recorder.close()
+        bus.shutdown()
+    summary = server.summary()
+    print(json.dumps(summary, indent=2))
+    if args.summary_json:
+        with open(args.summary_json, "w", encoding="utf-8") as fh:
+            json.dump(summary, fh, indent=2)
+    return code

@@ -1,0 +1,32 @@
+"""Errors raised by the hil package.
+
+Hierarchy (after python-can's ``can.exceptions``)::
+
+    HilError                    root of everything hil raises
+     +-- ConfigError            (also ValueError) DBC, mapping or sidecar problems;
+     |                          carries every problem found, not just the first
+     +-- ServerAbort            (also RuntimeError) the real-time loop gave up
+                                (more overruns than --max-overruns)
+
+Parameter-file problems stay :class:`plant.errors.ParameterError`.
+"""
+
+from __future__ import annotations
+
+
+class HilError(Exception):
+    """Root of all errors raised by :mod:`hil`."""
+
+
+class ConfigError(HilError, ValueError):
+    """One or more configuration problems; ``problems`` lists them all."""
+
+    def __init__(self, source: str, problems: list[str]) -> None:
+        self.source = source
+        self.problems = list(problems)
+        lines = "\n  ".join(self.problems)
+        super().__init__(f"{source}: {len(self.problems)} problem(s):\n  {lines}")
+
+
+class ServerAbort(HilError, RuntimeError):
+    """The server stopped itself, e.g. because real time could not be kept."""

@@ -1,0 +1,51 @@
+"""A minimal external CAN node for the server tests: encodes control frames with E2E
+the way a TCU/ECU would, and decodes the plant's frames. Uses the same contract."""
+
+from __future__ import annotations
+
+import can
+
+from hil.e2e import E2ESender
+from hil.mapping import Contract
+
+
+class Client:
+    def __init__(self, bus: can.BusABC, contract: Contract) -> None:
+        self.bus = bus
+        self.codec = contract.codec
+        self.senders: dict[str, E2ESender] = {}
+        for b in contract.rx.values():
+            if b.e2e is not None:
+                self.senders[b.codec.name] = E2ESender(b.e2e)
+        self.received: dict[str, list[can.Message]] = {}
+
+    def frame(self, name: str, *, corrupt_crc: bool = False, counter: int | None = None,
+              **values: float) -> can.Message:
+        mc = self.codec.by_name[name]
+        v = list(mc.initial)
+        for k, x in values.items():
+            v[mc.index[k]] = x
+        sender = self.senders.get(name)
+        if sender is not None:
+            c = sender.next_counter() if counter is None else counter
+            v[mc.index[sender.cfg.counter_signal]] = c
+            data = bytearray(sender.seal(mc.encode(v)))
+            if corrupt_crc:
+                data[0] ^= 0xFF
+        else:
+            data = bytearray(mc.encode(v))
+        return can.Message(arbitration_id=mc.frame_id, data=bytes(data), is_fd=mc.is_fd,
+                           bitrate_switch=mc.is_fd, is_extended_id=False)
+
+    def send(self, name: str, **kw) -> None:
+        self.bus.send(self.frame(name, **kw))
+
+    def drain(self) -> None:
+        while (m := self.bus.recv(timeout=0)) is not None:
+            mc = self.codec.by_id.get((m.arbitration_id, bool(m.is_extended_id)))
+            if mc is not None:
+                self.received.setdefault(mc.name, []).append(m)
+
+    def last(self, name: str) -> dict[str, float]:
+        mc = self.codec.by_name[name]
+        return dict(zip(mc.names, mc.decode(bytes(self.received[name][-1].data))))
