@@ -2,8 +2,8 @@
 
 Frame-level screening (:class:`FrameScreen`): error and remote frames, unknown IDs,
 extended-ID copies of known standard IDs, wrong length or FD flag: counted and
-dropped. Frames the plant sends itself (a udp_multicast sender hears its own) are
-dropped silently.
+dropped. Frames with the IDs the plant sends (a udp_multicast sender hears its own)
+are dropped and counted apart, as ``own_id``.
 
 Message-level supervision (:class:`MessageSupervisor`), one per received message:
 
@@ -100,12 +100,13 @@ class FrameScreen:
         self.known_std = {fid for fid, ext in known if not ext}
 
     def classify(self, msg: can.Message, counts: Counter) -> RxBinding | None:
-        """The binding of an acceptable frame, or None (counted unless it is our echo)."""
+        """The binding of an acceptable frame, or None (counted by reason)."""
         if msg.is_error_frame or msg.is_remote_frame:
             counts["other_rejected"] += 1
             return None
         key = (msg.arbitration_id, bool(msg.is_extended_id))
         if key in self.own:
+            counts["own_id"] += 1      # our own frame echoed (udp_multicast), or an impostor
             return None
         b = self.rx.get(key)
         if b is None:

@@ -1,0 +1,60 @@
+"""The fast codec is byte-identical to cantools for every message of the DBC."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hil.codec import MessageCodec
+from hil.mapping import load_contract
+
+CONTRACT = load_contract()
+CODECS = CONTRACT.codec.codecs
+
+
+def test_every_shipped_message_takes_the_fast_path():
+    assert all(c.fast for c in CODECS)
+
+
+def _physical(c: MessageCodec, draw) -> list[float]:
+    """Random physical values on each signal's raw grid, inside the DBC range."""
+    out = []
+    for s, lo, hi in zip(c.signals, c.minimum, c.maximum):
+        raw_lo = s.conversion.numeric_scaled_to_raw(lo)
+        raw_hi = s.conversion.numeric_scaled_to_raw(hi)
+        raw = draw(st.integers(min(raw_lo, raw_hi), max(raw_lo, raw_hi)))
+        v = s.conversion.raw_to_scaled(raw, False)
+        out.append(min(hi, max(lo, v)))
+    return out
+
+
+@pytest.mark.parametrize("codec", CODECS, ids=[c.name for c in CODECS])
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_encode_matches_cantools(codec, data):
+    values = _physical(codec, data.draw)
+    ours = codec.encode(values)
+    theirs = codec.message.encode(dict(zip(codec.names, values)), scaling=True, strict=True)
+    assert ours == theirs
+
+
+@pytest.mark.parametrize("codec", CODECS, ids=[c.name for c in CODECS])
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_decode_matches_cantools(codec, data):
+    payload = data.draw(st.binary(min_size=codec.length, max_size=codec.length))
+    ours = codec.decode(payload)
+    theirs = codec.message.decode(payload, decode_choices=False, scaling=True)
+    assert ours == [theirs[n] for n in codec.names]
+
+
+def test_golden_tcu_valves_frame():
+    """An exact byte layout: line valve 1000 mA (raw 20000 = 0x4E20 at bytes 2-3),
+    clutch demand 100 % (raw 50000 = 0xC350 at bytes 20-21), everything else 0."""
+    c = CONTRACT.codec.by_name["TCU_Valves"]
+    v = [0.0] * len(c.names)
+    v[c.index["LineValveCurrent"]] = 1000.0
+    v[c.index["ClutchPositionDemand"]] = 100.0
+    data = c.encode(v)
+    assert data == bytes([0, 0, 0x20, 0x4E] + [0] * 16 + [0x50, 0xC3, 0, 0])
