@@ -7,11 +7,16 @@ import logging
 import sys
 
 from hil.commands import calibrate_sync as calibrate_sync_cmd
+from hil.commands import dbc_info as dbc_info_cmd
 from hil.commands import engine as engine_cmd
+from hil.commands import serve as serve_cmd
 from hil.commands import simulate as simulate_cmd
+from hil.commands import vcan_setup as vcan_setup_cmd
+from hil.errors import HilError
 from plant.errors import PlantError
 
-COMMANDS = (engine_cmd, calibrate_sync_cmd, simulate_cmd)
+COMMANDS = (engine_cmd, calibrate_sync_cmd, simulate_cmd, serve_cmd, dbc_info_cmd,
+            vcan_setup_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except PlantError as err:
+    except (PlantError, HilError) as err:
         print(f"amt-hil {args.command}: error: {err}", file=sys.stderr)
         return 2
 

@@ -178,7 +178,7 @@ def _initial(table: dict, src: str) -> OperatingPoint:
 
 def _unit_factor(unit: Any, si_unit: str, key: str, src: str) -> float:
     if not isinstance(unit, str) or UNITS.get(unit, ("",))[0] != si_unit:
-        allowed = [u for u, (si, _) in UNITS.items() if si == si_unit]
+        allowed = [u for u, (si, _) in UNITS.items() if si == si_unit and u]
         raise ParameterError(src, key, f"unit {unit!r} is not a unit of {si_unit} "
                              f"(allowed: {', '.join(allowed)})")
     return UNITS[unit][1]

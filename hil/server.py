@@ -246,10 +246,9 @@ class PlantServer:
                              if int(self.plant.output("fault_flags")) & bit],
         }
         if n:
-            out["tick_compute_us"] = {q: float(np.percentile(comp, p)) for q, p in
-                                      (("p50", 50), ("p99", 99), ("max", 100))}
-            out["lateness_us"] = {q: float(np.percentile(late, p)) for q, p in
-                                  (("p50", 50), ("p99", 99), ("max", 100))}
+            qs = (("p50", 50), ("p99", 99), ("p99.9", 99.9), ("max", 100))
+            out["tick_compute_us"] = {q: float(np.percentile(comp, p)) for q, p in qs}
+            out["lateness_us"] = {q: float(np.percentile(late, p)) for q, p in qs}
         return out
 
 

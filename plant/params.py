@@ -627,7 +627,7 @@ def _convert_curve(entry: dict, meta: dict, key: str, src: str) -> Curve:
 
 def _factor(unit: str, si_unit: str, key: str, src: str) -> float:
     if unit not in UNITS or UNITS[unit][0] != si_unit:
-        ok = sorted(u for u, (s, _) in UNITS.items() if s == si_unit)
+        ok = sorted(u for u, (s, _) in UNITS.items() if s == si_unit and u)
         raise ParameterError(src, key, f"unit {unit!r} is not a unit of {si_unit} "
                              f"(allowed: {', '.join(ok)})")
     return UNITS[unit][1]

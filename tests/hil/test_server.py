@@ -8,7 +8,7 @@ import math
 import can
 import pytest
 
-from canclient import Client
+from hil.node import ContractClient as Client
 from hil.clock import VirtualClock
 from hil.mapping import load_contract
 from hil.server import PlantServer

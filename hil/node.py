@@ -1,5 +1,6 @@
-"""A minimal external CAN node for the server tests: encodes control frames with E2E
-the way a TCU/ECU would, and decodes the plant's frames. Uses the same contract."""
+"""An external CAN node speaking the plant's contract: it encodes the frames the plant
+receives (with E2E counter and CRC, as a TCU/ECU/test bench would) and decodes the
+frames the plant sends. Used by the tests, the benchmarks and the controllers."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from hil.e2e import E2ESender
 from hil.mapping import Contract
 
 
-class Client:
+class ContractClient:
     def __init__(self, bus: can.BusABC, contract: Contract) -> None:
         self.bus = bus
         self.codec = contract.codec

@@ -1,0 +1,178 @@
+"""The server's per-tick cost and its real-time behaviour, next to this VM's floor.
+
+1. Breakdown (lockstep, in-process, virtual bus, candump log on): a client sends
+   TCU_Valves and ECU_Control every tick and DRIVER_Inputs every 10 ticks, like a
+   TCU/ECU would; each phase of the server's tick is timed:
+   rx + screen + E2E + decode, supervision, plant step, encode + E2E + send, log.
+2. Wall clock (default 30 s): ``amt-hil serve`` in its own process on udp_multicast
+   with the same traffic from this process; its summary gives tick lateness
+   p50/p99/p99.9/max, overruns and tick compute time.
+3. The floor: benchmarks/busywait.c, a minimal C loop on the same absolute-deadline
+   scheme, run for the same time on the same machine in the same run.
+
+Targets (issue 4): tick compute p99 < 200 us; lateness p99 within 2x the C loop's.
+
+    .venv/bin/python benchmarks/bench_server.py [--seconds 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hil.node import ContractClient as Client  # noqa: E402
+from hil.clock import VirtualClock  # noqa: E402
+from hil.mapping import load_contract  # noqa: E402
+from hil.server import PlantServer  # noqa: E402
+from plant.plant import OperatingPoint, Plant  # noqa: E402
+
+PHASES = ("rx+e2e+decode", "supervision", "plant step", "encode+e2e+send", "log flush")
+
+
+def _timed(fn, acc, key):
+    def wrapper(*a, **kw):
+        t = time.perf_counter()
+        r = fn(*a, **kw)
+        acc[key].append(time.perf_counter() - t)
+        return r
+    return wrapper
+
+
+def breakdown(ticks: int, log_path: Path) -> dict[str, np.ndarray]:
+    from hil.recorder import Recorder
+
+    contract = load_contract()
+    sbus = can.Bus(interface="virtual", channel="bench", rx_queue_size=10000)
+    cbus = can.Bus(interface="virtual", channel="bench")
+    plant = Plant()
+    plant.initialize(OperatingPoint(gear=2, vehicle_speed=20.0))
+    rec = Recorder(log_path)
+    server = PlantServer(plant, sbus, contract, VirtualClock(), rec)
+    acc: dict[str, list[float]] = {k: [] for k in PHASES}
+    server._receive = _timed(server._receive, acc, PHASES[0])
+    server._apply_substitutes = _timed(server._apply_substitutes, acc, PHASES[1])
+    plant.step = _timed(plant.step, acc, PHASES[2])
+    server._transmit = _timed(server._transmit, acc, PHASES[3])
+    rec.maybe_flush = _timed(rec.maybe_flush, acc, PHASES[4])
+    client = Client(cbus, contract)
+    total = []
+    for k in range(ticks):
+        client.send("TCU_Valves", LineValveCurrent=1000.0, ClutchPositionDemand=100.0)
+        client.send("ECU_Control", ThrottleDemand=40.0)
+        if k % 10 == 0:
+            client.send("DRIVER_Inputs", AcceleratorPedal=40.0)
+        t = time.perf_counter()
+        server.tick(k * 1e-3)
+        total.append(time.perf_counter() - t)
+        while cbus.recv(timeout=0) is not None:
+            pass
+    rec.close()
+    sbus.shutdown()
+    cbus.shutdown()
+    out = {k: np.array(v) * 1e6 for k, v in acc.items()}
+    out["whole tick"] = np.array(total) * 1e6
+    return out
+
+
+def _traffic(stop: threading.Event, channel: str, contract) -> None:
+    """1 kHz TCU/ECU frames, 100 Hz driver frames, on absolute deadlines."""
+    bus = can.Bus(interface="udp_multicast", channel=channel, fd=True)
+    client = Client(bus, contract)
+    t0 = time.perf_counter()
+    k = 0
+    while not stop.is_set():
+        due = t0 + k * 1e-3
+        while time.perf_counter() < due:
+            time.sleep(0.0002)
+        client.send("TCU_Valves", LineValveCurrent=1000.0, ClutchPositionDemand=100.0)
+        client.send("ECU_Control", ThrottleDemand=40.0)
+        if k % 10 == 0:
+            client.send("DRIVER_Inputs", AcceleratorPedal=40.0)
+        while bus.recv(timeout=0) is not None:
+            pass
+        k += 1
+    bus.shutdown()
+
+
+def wall_clock(seconds: float, tmp: Path) -> dict:
+    contract = load_contract()
+    channel = "239.74.163.77"
+    summary = tmp / "summary.json"
+    cmd = [sys.executable, "-m", "hil.cli", "serve", "--interface", "udp_multicast",
+           "--channel", channel, "--duration", str(seconds), "--gear", "2",
+           "--speed", "60", "--summary-json", str(summary), "--log", str(tmp / "wall.log")]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+    stop = threading.Event()
+    th = threading.Thread(target=_traffic, args=(stop, channel, contract), daemon=True)
+    time.sleep(3.0)              # server start-up: imports, JIT cache load
+    th.start()
+    try:
+        _, err = proc.communicate(timeout=seconds + 120)
+    finally:
+        stop.set()
+        th.join(timeout=5)
+    if proc.returncode != 0:
+        raise SystemExit(f"server failed ({proc.returncode}): {err}")
+    return json.loads(summary.read_text())
+
+
+def c_floor(seconds: float, tmp: Path) -> dict | None:
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        return None
+    exe = tmp / "busywait"
+    subprocess.run([cc, "-O2", "-o", str(exe), str(ROOT / "benchmarks" / "busywait.c")],
+                   check=True)
+    res = subprocess.run([str(exe), str(seconds)], check=True, capture_output=True, text=True)
+    return json.loads(res.stdout)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--ticks", type=int, default=20000, help="lockstep ticks for the breakdown")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        parts = breakdown(args.ticks, tmp / "bench.log")
+        print(f"per-tick cost, lockstep, {args.ticks} ticks, 2 control frames in per tick, "
+              "plant frames out by cycle, candump log on")
+        print(f"{'phase':22s}{'mean us':>10s}{'p99 us':>10s}")
+        for k, v in parts.items():
+            print(f"{k:22s}{v.mean():10.1f}{np.percentile(v, 99):10.1f}")
+        wall = wall_clock(args.seconds, tmp)
+        floor = c_floor(args.seconds, tmp)
+    late, comp = wall["lateness_us"], wall["tick_compute_us"]
+    print(f"\nwall clock, {args.seconds:g} s, udp_multicast, traffic at 1 kHz "
+          f"(server ticks {wall['ticks']}, overruns {wall['overruns']})")
+    print(f"{'tick lateness us':22s}{'server':>12s}{'C busy-wait':>14s}")
+    for q in ("p50", "p99", "p99.9", "max"):
+        c = f"{floor[q]:14.1f}" if floor else f"{'n/a':>14s}"
+        print(f"{q:22s}{late[q]:12.1f}{c}")
+    print(f"{'tick compute p99 us':22s}{comp['p99']:12.1f}")
+    print(f"rx frames {wall['counts'].get('rx_frames', 0)}, tx frames "
+          f"{wall['counts'].get('tx_frames', 0)}, e2e errors {wall['counts'].get('e2e_errors', 0)}")
+    ok_compute = comp["p99"] < 200
+    ok_late = floor is not None and late["p99"] <= 2 * max(floor["p99"], 1.0)
+    print(f"target compute p99 < 200 us: {'met' if ok_compute else 'NOT met'}; "
+          f"lateness p99 <= 2x C loop: {'met' if ok_late else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("PYTHONHASHSEED", "0")
+    main()
