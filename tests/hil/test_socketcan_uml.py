@@ -111,3 +111,22 @@ def test_socketcan_roundtrip_classic_and_fd(vcan_run: Runner) -> None:
                 "logged": "200", "logged_fd": "100", "asc_frames": "200", "asc_fd_frames": "100"}
     assert {k: values.get(k) for k in expected} == expected, out
     assert proc.stdout.splitlines()[-1] == "ROUNDTRIP OK", out
+
+
+SERVER_SCRIPT = ROOT / "tests" / "hil" / "socketcan_server_check.py"
+
+
+def test_server_on_real_socketcan_with_candump(vcan_run: Runner) -> None:
+    """`amt-hil serve --interface socketcan --channel vcan0` answers an external client;
+    candump records the plant's FD frames; the server's own candump-format log converts
+    with can-utils' log2asc and decodes with `cantools decode` against the DBC."""
+    proc = vcan_run([sys.executable, str(SERVER_SCRIPT)])
+    out = f"--- stdout ---\n{proc.stdout}\n--- stderr ---\n{proc.stderr}"
+    assert proc.returncode == 0, out
+    v = {k: int(x) for k, x in (ln.split("=", 1) for ln in proc.stdout.splitlines()
+                                if "=" in ln)}
+    assert v["server_rc"] == 0 and v["log2asc_rc"] == 0, out
+    assert v["server_rx"] > 100, out
+    assert v["candump_plant_fast"] > 100 and v["decoded_plant_fast"] > 100, out
+    assert v["server_log_frames"] >= v["server_tx"], out
+    assert proc.stdout.splitlines()[-1] == "SERVER OK", out
