@@ -1,0 +1,677 @@
+"""Reference engine control unit (thesis 5.3) as a pure controller: no CAN, no I/O.
+
+:class:`Ecu` is stepped once per control period (1 ms) with :class:`EcuInputs`
+(driver, measured speeds, the TCU's torque request) and returns :class:`EcuOutputs`
+(the plant's ECU inputs of :mod:`plant.signals` plus the estimates the TCU reads).
+SI units throughout (rad/s, N*m, rad, fractions 0..1); rpm, %, deg exist only in the
+CAN node that will wrap this class.
+
+Calibration: the ECU's engine model *is* the plant's, "calibrated on the same engine
+data": the indicated torque maps come from :func:`plant.engine.build_maps` (via
+:func:`plant.engine.pack_engine`) of the same :class:`~plant.params.PlantParams`,
+friction is the plant's eqs. 45-48 (:func:`plant.engine.friction_torque`), the air
+path observer uses the plant's throttle, filling and turbo time constants, the spark
+path the same retard-efficiency curve, the P1 motor the same envelope
+(:func:`plant.emotor.emotor_available`). A real ECU would carry test-bed maps; here
+the plant's parameter file stands in for them. The controller gains and thresholds
+are in :class:`EcuCalibration`.
+
+Structure of one step (torque-based ECU)::
+
+    sanitize inputs -> models advance with the command of the last period:
+        air path observer (throttle PT1, intake filling PT1, turbo PT1, the plant's
+        equations) -> charge torque C (indicated, optimal spark), delayed 180 deg
+        (the plant latches each cylinder's charge at BDC and fires at TDC)
+        firing model (one entry per 120 deg firing) -> torque estimate
+        P1 motor PT1 -> motor torque estimate
+    -> demands: pedal map, idle governor, TCU intervention
+    -> realisation: air path (throttle from the inverse map, wastegate),
+                    spark path (retard, integer ignition cut) from C,
+                    P1 motor (request, plus what combustion cannot deliver)
+    -> e-turbo rule, outputs clipped to the plant's input ranges
+
+The ECU assumes the engine is settled at power-up: on the first step the observer
+starts in the steady state of the first throttle command (``reset()`` repeats that).
+
+Demands (all effective crank torque, N*m):
+
+* Pedal map: ``T = T0(w) + f(pedal) (T_fl(w) - T0(w))`` with ``T_fl`` the effective
+  full-load curve and ``T0 = -M_r0(w)`` the overrun drag with all cylinders cut
+  (deceleration fuel cut at pedal 0). ``f = pedal**1.6`` in comfort (progressive:
+  fine dosing at small pedal, half pedal asks for a third of the span), ``f = pedal``
+  in sport (linear). The speed dependence comes in through ``T0`` and ``T_fl``.
+  The throttle comes from the inverse of the steady-state map at the 720 deg
+  averaged speed; the spark trims the charge down to the demand while the air path
+  settles (tip-out). At full pedal (>= 0.999) the spark never caps the charge.
+* Idle governor (thesis 5.3: a PID on the idle speed error): active below
+  idle + 500 rpm unless a speed target runs; a minimum-speed governor,
+  ``T = max(T_pedal, Kp e + I - Kd dw/dt)`` with ``Kp = 2 zeta wn J``,
+  ``Ki = wn^2 J`` (wn = 15 rad/s, zeta = 0.85, J crank + rotor + clutch primary),
+  Kd = 0, on the firing-synchronous speed (the mean of the instantaneous speed over
+  the last 120 deg: it removes the firing ripple with half a firing interval of lag,
+  where the 720 deg average lags 70 ms at idle). The integrator, the load estimate,
+  goes to the engine: throttle from the inverse map (plus a 10 N*m torque reserve)
+  and spark; the P part goes to the P1 motor, which also fills what the charge cannot
+  deliver yet (a clutch load step is caught by the motor within its 2 ms while the
+  intake fills in about 200 ms; with the P part on the spark, its firing delay made
+  the loop ring at 21 Hz). This engine's closed throttle still gives more torque
+  than friction below about 3900 rpm, so idle runs with about 40 deg retard: the
+  spark path also takes torque away. Anti-windup: conditional integration (only while
+  the governor is the active demand and the actuators, combustion plus motor, are not
+  exhausted in the direction of the error) and clamping of the integrator.
+* Torque limit (intervention 1): the crank torque (engine + motor) shall not exceed
+  the limit. The spark path acts first (within one combustion): the needed
+  efficiency ``(T_lim + M_r)/C`` from the retard-efficiency curve, at least
+  ``retard_request``; below the curve's last point whole cylinders are cut (integer
+  cut, at least ``cut_request``) and the retard trims the rest. The throttle is
+  held at the driver's demand (air charge and boost stay for the recovery, the
+  partial-clutch strategy of thesis ch. 6) **unless** the limit has been below 50 %
+  of the driver's demand for more than 500 ms: then the throttle follows the limit
+  (NA map, plus the reserve) and the wastegate opens (1.0) to dump boost, because
+  heavy retard for long overheats exhaust and catalyst. The motor absorbs what
+  combustion cannot take away (a limit below the full-cut drag):
+  ``emotor = emotor_request + min(0, limit - combustion)``; a positive request
+  displaces combustion (the sum stays within the limit), a negative one adds
+  deceleration on top (thesis Fig. 36).
+* Speed target (intervention 2): PI on the firing-synchronous speed,
+  ``Kp = J / 25 ms``, ``Ki = 7.5/s x Kp`` (integrating only within 10 rad/s of the
+  target). The P part goes to the P1 motor (both signs), the integral part (steady
+  load) and whatever exceeds the motor's envelope to combustion: cut/retard to brake
+  harder, throttle to rev up. The motor then delivers the total minus what
+  combustion can give with the present charge. The air path is held at the
+  driver's demand as for the torque limit (same 50 % / 500 ms rule), so the torque
+  is there when the shift ends.
+* E-turbo assist: on while the pedal is >= 0.5 and the turbo torque lags its target
+  (below 90 % of it; off again at 97 %): torque recovery after a shift or a tip-in.
+* Sport-mode torque fill: in sport mode the motor also fills the positive gap
+  between the driver's demand and what the charge gives (turbo lag after a tip-in or
+  after a shift). Comfort mode never uses the motor while driving.
+
+Estimates: ``torque_estimate`` is the model's cycle-mean effective torque: per firing
+the (180 deg delayed) charge torque x retard efficiency, zero for a cut firing (the
+plant's even spreading of cuts is mimicked), the mean over the last 6 firings, minus
+friction; the same quantity as the plant's ``engine_torque_mean`` (its phase to the
+plant's firings is unknown, so within a torque step it may be one firing off).
+``emotor_torque_estimate`` is the demand through the motor envelope and PT1.
+``max_torque_available`` is full load plus the motor's motoring torque at this speed.
+``intervention_active`` is True while a torque limit binds (below the unrestricted
+demand) or a speed target runs. Requests (retard, cut, motor) are only honoured with
+intervention 1 or 2: with type 0 (None) the other fields of the frame are ignored.
+The rev limiter stays the plant's (the model mimics it for the estimate).
+
+Input sanitation (nothing non-finite reaches the controller; outputs are clipped to
+the plant's input ranges and are always finite):
+
+=================  ==================================  ===========================
+input              non-finite                           range
+=================  ==================================  ===========================
+pedal              0 (released)                         0..1
+drive_mode         0 (comfort)                          0 or 1, else 0
+engine_speed       engine_speed_avg, else last valid    0..1200 rad/s
+engine_speed_avg   engine_speed, else last valid        0..1200 rad/s
+engaged_gear       not read (the ECU does not use it)  -
+intervention       0 (none)                             0, 1, 2, else 0
+torque_limit       last valid value (initially none)    -500..1500 N*m
+retard_request     0                                    0..curve max
+cut_request        0                                    0..n_cyl, rounded
+emotor_request     0                                    -1..1
+speed_target       last valid value (initially w_avg)   0..rev limit
+=================  ==================================  ===========================
+
+Should an internal state ever become non-finite, the controller resets itself and
+the outputs of that step are the safe ones (throttle 0, no retard/cut, motor off).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from plant import engine as E
+from plant.emotor import emotor_available, emotor_step
+from plant.errors import ParameterError
+from plant.params import PlantParams, load_params
+from plant.tables import interp1_clamped, interp2_clamped
+
+log = logging.getLogger(__name__)
+
+RPM = math.pi / 30.0          # rad/s per rpm
+W_MAX = 1200.0                # rad/s, range of the plant's speed outputs
+TORQUE_RANGE = (-500.0, 1500.0)   # N*m, DBC range of TorqueLimit / estimates
+SPEED_RING = 256              # samples of the instantaneous speed kept for the filter
+CHARGE_RING = 128             # samples of the charge torque kept for the BDC delay
+FULL_PEDAL = 0.999            # pedal at or above: full load, no spark trimming
+
+
+@dataclass
+class EcuInputs:
+    """What the ECU reads each period (SI)."""
+
+    pedal: float = 0.0            # 0..1 accelerator
+    drive_mode: int = 0           # 0 comfort, 1 sport
+    engine_speed: float = 0.0     # rad/s instantaneous
+    engine_speed_avg: float = 0.0  # rad/s 720 deg average
+    engaged_gear: int = 0
+    intervention: int = 0         # 0 none, 1 torque limit, 2 speed target
+    torque_limit: float = 0.0     # N*m crank torque engine + motor shall not exceed (1)
+    retard_request: float = 0.0   # rad, minimum retard the TCU asks for
+    cut_request: float = 0.0      # cylinders cut per 6 firings the TCU asks for
+    emotor_request: float = 0.0   # -1..1 of the available motor torque (added)
+    speed_target: float = 0.0     # rad/s engine speed to reach and hold (2)
+
+
+@dataclass
+class EcuOutputs:
+    """Plant inputs (SI, ranges of plant.signals) and the estimates for the TCU."""
+
+    throttle: float = 0.0
+    ignition_retard: float = 0.0
+    ignition_cut: float = 0.0
+    emotor_demand: float = 0.0
+    eturbo_assist: float = 0.0
+    wastegate: float = 0.0
+    torque_estimate: float = 0.0         # N*m engine effective torque, cycle mean
+    emotor_torque_estimate: float = 0.0  # N*m P1 motor torque at the crank
+    max_torque_available: float = 0.0    # N*m engine full load + motor at this speed
+    intervention_active: bool = False
+
+
+@dataclass(frozen=True)
+class EcuCalibration:
+    """Controller gains and thresholds (the engine model comes from PlantParams)."""
+
+    idle_speed: float = 850.0 * RPM       # rad/s idle target
+    idle_band: float = 500.0 * RPM        # rad/s governor active below idle + band
+    idle_bandwidth: float = 15.0          # rad/s natural frequency of the idle loop
+    idle_damping: float = 0.85            # its damping ratio (Kp = 2 z wn J, Ki = wn^2 J)
+    idle_kd: float = 0.0                  # N*m per rad/s^2 on the measurement: 0, the
+    #                                       firing ripple left in the speed would reach
+    #                                       the motor
+    idle_d_filter: float = 0.01           # s, PT1 of the derivative
+    idle_i_range: tuple[float, float] = (-60.0, 250.0)   # N*m integrator clamp
+    idle_reserve: float = 10.0            # N*m air-path torque reserve at idle
+    pedal_exponent_comfort: float = 1.6   # f = pedal**x, progressive
+    pedal_exponent_sport: float = 1.0     # linear
+    speed_time_constant: float = 0.025    # s closed-loop speed target response (Kp = J/T)
+    speed_integral_rate: float = 7.5      # 1/s Ki = Kp x this (PI zero)
+    speed_i_band: float = 10.0            # rad/s integrate only this close to target
+    speed_i_range: float = 200.0          # N*m integrator clamp (+-)
+    hold_ratio: float = 0.5               # throttle held unless target < ratio x driver
+    hold_time: float = 0.5                # s ... for longer than this
+    hold_min_torque: float = 50.0         # N*m rule only above this driver demand
+    eturbo_pedal: float = 0.5             # e-turbo only with the pedal above this
+    eturbo_on: float = 0.90               # on below this fraction of the turbo target
+    eturbo_off: float = 0.97              # off again above this
+    sport_fill: bool = True               # motor fills turbo lag in sport mode
+
+
+def _finite(x: object, fallback: float) -> float:
+    try:
+        v = float(x)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return fallback
+    return v if math.isfinite(v) else fallback
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else min(x, hi)
+
+
+class Ecu:
+    """Reference ECU. ``Ecu(params, dt)``, then :meth:`step` once per ``dt``."""
+
+    def __init__(self, params: PlantParams | None = None, dt: float = 1e-3,
+                 calibration: EcuCalibration | None = None) -> None:
+        if not (math.isfinite(dt) and 1e-5 <= dt <= 0.1):
+            raise ValueError(f"Ecu: dt = {dt!r} s out of range [1e-5, 0.1]")
+        self.params = params if params is not None else load_params()
+        self.cal = calibration or EcuCalibration()
+        self.dt = float(dt)
+        data = E.pack_engine(self.params)
+        self._p, self._pe, tb = data.p, data.pe, data.tables
+        self._tb = tb
+        self._n_cyl = int(self._p[E.P_NCYL])
+        self._map_sum = np.ascontiguousarray(tb.map_na + tb.map_tc)
+        self._map_na = np.ascontiguousarray(tb.map_na)
+        if np.any(np.diff(self._map_sum, axis=1) < 0.0) or \
+                np.any(np.diff(self._map_na, axis=1) < 0.0):
+            # the loader forbids it already; the inverse map relies on it
+            raise ParameterError(self.params.source, "engine.torque.norm_d",
+                                 "the torque map falls with rising throttle: the ECU "
+                                 "cannot invert it")
+        self._ret_x = [float(v) for v in tb.retard_x]
+        self._ret_y = [float(v) for v in tb.retard_y]
+        self.retard_max = self._ret_x[-1]
+        self.eff_min = self._ret_y[-1]
+        # inertia the speed controllers act on: crank + reflected rotor + clutch primary
+        self.inertia = float(self._p[E.P_J]) + self.params.clutch.primary_inertia
+        self.rev_limit = float(self._p[E.P_WREV])
+        c = self.cal
+        self.idle_kp = 2.0 * c.idle_damping * c.idle_bandwidth * self.inertia
+        self.idle_ki = c.idle_bandwidth ** 2 * self.inertia
+        self.speed_kp = self.inertia / c.speed_time_constant
+        self.speed_ki = self.speed_kp * c.speed_integral_rate
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget all state; the next step re-initialises the models."""
+        self._started = False
+        self._thr = 0.0            # observer: throttle position
+        self._m_na = 0.0           # observer: NA indicated torque (after filling PT1)
+        self._m_tc = 0.0           # observer: turbo indicated torque (after turbo PT1)
+        self._charge_hist = [0.0] * CHARGE_RING
+        self._charge_k = 0
+        self._fire = [0.0] * self._n_cyl   # indicated torque per firing (realised)
+        self._fire_k = 0
+        self._fire_angle = 0.0
+        self._cut_acc = 0.0
+        self._rev_cut = False
+        self._m_em = 0.0            # motor torque estimate
+        self._w_ring = [0.0] * SPEED_RING
+        self._w_k = 0
+        self._w_last = 0.0
+        self._limit_last = math.inf
+        self._target_last = math.nan
+        self._idle_i = 0.0
+        self._idle_d = 0.0
+        self._w_f_prev = math.nan
+        self._speed_i = 0.0
+        self._hold_timer = 0.0
+        self._eturbo = False
+        self._cmd = EcuOutputs()
+        self.diagnostics: dict[str, float] = {}
+
+    # ------------------------------------------------------- model functions
+    def friction_zero_load(self, omega: float) -> float:
+        """Friction at zero load, N*m: M_r,ref s_n w / w_rated (eq. 48, speed part)."""
+        p = self._p
+        return p[E.P_FRREF] * p[E.P_FRSHARE] * omega / p[E.P_WRATED]
+
+    def full_load(self, omega: float) -> float:
+        """Effective full-load torque at omega, N*m."""
+        return interp1_clamped(self._tb.map_w, self._tb.fl_eff, omega)
+
+    def indicated_for_effective(self, t_eff: float, omega: float) -> float:
+        """Indicated torque that gives effective t_eff: the inverse of eqs. 45-48.
+
+        M_e = M_i - M_r with M_r = (M_r0 + k M_i)/(1 + k), k = M_r,ref (1 - s_n)/M_fl
+        above M_r0 and M_r = M_r0 below (plant.engine.friction_torque), so
+        M_i = M_r0 + (1 + k) M_e for M_e > 0 and M_i = M_r0 + M_e otherwise.
+        """
+        m_r0 = self.friction_zero_load(omega)
+        fl = self.full_load(omega)
+        if t_eff <= 0.0 or fl <= 0.0:
+            return m_r0 + t_eff
+        k = self._p[E.P_FRREF] * (1.0 - self._p[E.P_FRSHARE]) / fl
+        return m_r0 + (1.0 + k) * t_eff
+
+    def effective_for_indicated(self, t_ind: float, omega: float) -> float:
+        """Effective torque M_i - M_r(M_i, w), N*m (plant.engine.friction_torque)."""
+        return t_ind - E.friction_torque(t_ind, omega, self.full_load(omega), self._p)
+
+    def map_torque(self, omega: float, throttle: float) -> float:
+        """Steady-state indicated torque (NA + turbo, wastegate shut), N*m."""
+        tb = self._tb
+        return (interp2_clamped(tb.map_w, tb.map_th, tb.map_na, omega, throttle)
+                + interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, omega, throttle))
+
+    def throttle_for_indicated(self, t_ind: float, omega: float,
+                               wastegate_open: bool = False) -> float:
+        """Inverse of the steady-state map over the throttle axis at speed omega.
+
+        The map is bilinear, so at a fixed speed it is piecewise linear in throttle
+        between the axis points; linear interpolation in the speed-interpolated
+        column is the exact inverse. Clamped to 0..1. With the wastegate open the
+        turbo share is gone and the NA map alone is inverted.
+        """
+        tb = self._tb
+        w = tb.map_w
+        z = self._map_na if wastegate_open else self._map_sum
+        i = int(np.searchsorted(w, omega, side="right")) - 1
+        if i < 0:
+            col = z[0]
+        elif i >= len(w) - 1:
+            col = z[-1]
+        else:
+            f = (omega - w[i]) / (w[i + 1] - w[i])
+            col = z[i] + f * (z[i + 1] - z[i])
+        tol = 1e-9 * abs(col[-1])      # full load (and closed) exactly, despite rounding
+        if t_ind >= col[-1] - tol:
+            return 1.0
+        if t_ind <= col[0] + tol:
+            return 0.0
+        return float(np.interp(t_ind, col, tb.map_th))
+
+    def throttle_for_torque(self, t_eff: float, omega: float,
+                            wastegate_open: bool = False) -> float:
+        """Throttle that gives effective torque t_eff at steady state and speed omega."""
+        return self.throttle_for_indicated(self.indicated_for_effective(t_eff, omega), omega,
+                                           wastegate_open)
+
+    def retard_efficiency(self, retard: float) -> float:
+        return interp1_clamped(self._tb.retard_x, self._tb.retard_y, retard)
+
+    def retard_for_efficiency(self, eff: float) -> float:
+        """Smallest retard whose torque efficiency is <= eff (curve inverse), rad."""
+        x, y = self._ret_x, self._ret_y
+        if eff >= y[0]:
+            return 0.0
+        for j in range(len(x) - 1):
+            if y[j + 1] <= eff < y[j]:       # first segment reaching eff (y falls here)
+                return x[j] + (y[j] - eff) / (y[j] - y[j + 1]) * (x[j + 1] - x[j])
+        return x[-1]
+
+    def spark_for_torque(self, t_ind: float, charge: float) -> tuple[float, int]:
+        """Retard (rad) and integer cut (per n_cyl firings) that turn ``charge``
+        (indicated torque at optimal spark) into ``t_ind``.
+
+        Retard alone down to the curve's last efficiency; below it the fewest whole
+        cylinders are cut so that the rest, retarded, give t_ind exactly. Only when
+        even n-1 cylinders at full retard are too much is everything cut.
+        """
+        n = self._n_cyl
+        if charge <= 1e-6 or t_ind >= charge:
+            return 0.0, 0
+        e = max(t_ind, 0.0) / charge
+        if e >= self.eff_min:
+            return self.retard_for_efficiency(e), 0
+        cut = math.ceil(n * (1.0 - e / self.eff_min) - 1e-9)
+        if cut >= n:
+            # between all cut (0) and one cylinder at full retard: the nearer one
+            return self.retard_max, (n if e < 0.5 * self.eff_min / n else n - 1)
+        return self.retard_for_efficiency(e / (1.0 - cut / n)), cut
+
+    def driver_demand(self, pedal: float, drive_mode: int, omega: float) -> float:
+        """Pedal map: effective crank torque the driver asks for, N*m."""
+        c = self.cal
+        x = c.pedal_exponent_sport if drive_mode == 1 else c.pedal_exponent_comfort
+        t0 = -self.friction_zero_load(omega)
+        return t0 + (pedal ** x) * (self.full_load(omega) - t0)
+
+    def motor_available(self, omega: float, generating: bool) -> float:
+        return emotor_available(max(omega, 0.0), self._pe, generating)
+
+    # ------------------------------------------------------------ sanitation
+    def _sanitize(self, inp: EcuInputs) -> dict[str, float]:
+        w = _finite(inp.engine_speed, math.nan)
+        wa = _finite(inp.engine_speed_avg, math.nan)
+        if math.isnan(w):
+            w = wa if not math.isnan(wa) else self._w_last
+        if math.isnan(wa):
+            wa = w
+        w = _clip(w, 0.0, W_MAX)
+        wa = _clip(wa, 0.0, W_MAX)
+        self._w_last = w
+        mode = _finite(inp.drive_mode, 0.0)
+        iv = _finite(inp.intervention, 0.0)
+        lim = _finite(inp.torque_limit, math.nan)
+        if math.isnan(lim):
+            lim = self._limit_last
+        else:
+            lim = _clip(lim, *TORQUE_RANGE)
+            self._limit_last = lim
+        tgt = _finite(inp.speed_target, self._target_last)
+        if math.isnan(tgt):
+            tgt = wa
+        tgt = _clip(tgt, 0.0, self.rev_limit)
+        self._target_last = tgt
+        return {
+            "pedal": _clip(_finite(inp.pedal, 0.0), 0.0, 1.0),
+            "mode": 1 if mode == 1.0 else 0,
+            "w": w, "w_avg": wa,
+            "iv": int(iv) if iv in (0.0, 1.0, 2.0) else 0,
+            "limit": lim,
+            "retard_req": _clip(_finite(inp.retard_request, 0.0), 0.0, self.retard_max),
+            "cut_req": float(round(_clip(_finite(inp.cut_request, 0.0), 0.0, self._n_cyl))),
+            "em_req": _clip(_finite(inp.emotor_request, 0.0), -1.0, 1.0),
+            "target": tgt,
+        }
+
+    # ------------------------------------------------------------ the models
+    def _observer_init(self, throttle: float, omega_avg: float) -> None:
+        """Steady state at the first command: the engine is assumed settled at power-up."""
+        tb = self._tb
+        self._thr = throttle
+        self._m_na = interp2_clamped(tb.map_w, tb.map_th, tb.map_na, omega_avg, throttle)
+        self._m_tc = interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, omega_avg, throttle)
+        self._charge_hist = [self._m_na + self._m_tc] * CHARGE_RING
+
+    def _observer_step(self, omega_avg: float) -> None:
+        """Advance the air path by dt with the last command (the plant's equations)."""
+        p, tb, dt, cmd = self._p, self._tb, self.dt, self._cmd
+        self._thr = E.pt1(self._thr, cmd.throttle, p[E.P_TAUTH], dt)
+        m_na_map = interp2_clamped(tb.map_w, tb.map_th, tb.map_na, omega_avg, self._thr)
+        m_tc_map = interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, omega_avg, self._thr)
+        fl_na = interp1_clamped(tb.map_w, tb.fl_na_ind, omega_avg)
+        load_na = _clip(self._m_na / fl_na, 0.0, 1.0) if fl_na > 0.0 else 0.0
+        self._m_na = E.pt1(self._m_na, m_na_map,
+                           E.filling_time_constant(omega_avg, load_na, p), dt)
+        target = m_tc_map * (1.0 - cmd.wastegate)
+        tau = E.turbo_time_constant(omega_avg, load_na, cmd.wastegate, cmd.eturbo_assist, p)
+        if target < self._m_tc:
+            tau = min(tau, p[E.P_TAUTCWG])   # diverter valve, as in the plant
+        self._m_tc = E.pt1(self._m_tc, target, tau, dt)
+        self._charge_k = (self._charge_k + 1) % CHARGE_RING
+        self._charge_hist[self._charge_k] = self._m_na + self._m_tc
+
+    def _charge_at_bdc(self, omega_avg: float) -> float:
+        """Charge torque latched half a revolution ago: what the next firings burn."""
+        lag = round(math.pi / max(omega_avg, 1.0) / self.dt)
+        lag = min(max(lag, 0), CHARGE_RING - 1)
+        return self._charge_hist[(self._charge_k - lag) % CHARGE_RING]
+
+    def _firing_step(self, omega: float, omega_avg: float, charge: float) -> None:
+        """Firings during the last period with the last command (retard, cut)."""
+        n = self._n_cyl
+        p, cmd = self._p, self._cmd
+        self._fire_angle += omega * self.dt
+        interval = 4.0 * math.pi / n
+        eff = self.retard_efficiency(cmd.ignition_retard)
+        while self._fire_angle >= interval:
+            self._fire_angle -= interval
+            if omega > p[E.P_WREV]:
+                self._rev_cut = True
+            elif omega < p[E.P_WREV] - p[E.P_WREVHYST]:
+                self._rev_cut = False
+            self._cut_acc += cmd.ignition_cut / n
+            skip = False
+            if self._cut_acc >= 1.0 - 1e-9:
+                self._cut_acc -= 1.0
+                skip = True
+            fired = not (skip or self._rev_cut or omega_avg < p[E.P_WFIRE])
+            self._fire_k = (self._fire_k + 1) % n
+            self._fire[self._fire_k] = charge * eff if fired else 0.0
+
+    def _speed_filtered(self, omega: float) -> float:
+        """Mean instantaneous speed over the last firing interval (4 pi / n rad)."""
+        self._w_k = (self._w_k + 1) % SPEED_RING
+        self._w_ring[self._w_k] = omega
+        n = round(4.0 * math.pi / self._n_cyl / max(omega, 1.0) / self.dt)
+        n = min(max(n, 1), SPEED_RING)
+        s = 0.0
+        for j in range(n):
+            s += self._w_ring[(self._w_k - j) % SPEED_RING]
+        return s / n
+
+    # ------------------------------------------------------------------ step
+    def step(self, inp: EcuInputs) -> EcuOutputs:
+        """One control period: read ``inp``, return the commands and estimates."""
+        x = self._sanitize(inp)
+        try:
+            out = self._step(x)
+            bad = [f.name for f in fields(out) if not math.isfinite(float(getattr(out, f.name)))]
+            problem = f"non-finite {', '.join(bad)}" if bad else ""
+        except (ValueError, ZeroDivisionError, OverflowError) as err:
+            problem = str(err)
+        if problem:
+            log.error("ECU step failed (%s); reset, safe outputs", problem)
+            self.reset()
+            out = EcuOutputs(max_torque_available=self.full_load(x["w_avg"]))
+        self._cmd = out
+        return out
+
+    def _step(self, x: dict[str, float]) -> EcuOutputs:
+        c, dt, n = self.cal, self.dt, self._n_cyl
+        w, wa, pedal, mode, iv = x["w"], x["w_avg"], x["pedal"], x["mode"], x["iv"]
+        t_drv = self.driver_demand(pedal, mode, wa)
+        if not self._started:
+            self._observer_init(self.throttle_for_torque(t_drv, wa), wa)
+            self._w_ring = [w] * SPEED_RING
+        else:
+            self._observer_step(wa)
+        charge = self._charge_at_bdc(wa)
+        w_f = self._speed_filtered(w)
+        if self._started:
+            self._firing_step(w, wa, charge)
+            self._m_em = emotor_step(self._m_em, self._cmd.emotor_demand, w, self._pe, dt)
+        m_r0 = self.friction_zero_load(wa)
+        fl_eff = self.full_load(wa)
+        gen_max = self.motor_available(w, True)
+        mot_max = self.motor_available(w, False)
+        # combustion limits now: all cut (drag) .. the present charge at optimal spark
+        comb_floor = -m_r0
+        comb_ceiling = self.effective_for_indicated(charge, wa)
+
+        # --- idle governor (minimum-speed governor, PID on the filtered speed)
+        e_idle = c.idle_speed - w_f
+        idle_on = iv != 2 and w_f < c.idle_speed + c.idle_band
+        if math.isnan(self._w_f_prev):
+            self._w_f_prev = w_f
+        dw = (w_f - self._w_f_prev) / dt
+        self._w_f_prev = w_f
+        self._idle_d += (dw - self._idle_d) * (1.0 - math.exp(-dt / c.idle_d_filter))
+        t_idle = self.idle_kp * e_idle + self._idle_i - c.idle_kd * self._idle_d
+        governs = idle_on and t_idle >= t_drv
+        if governs:
+            lo_sat = t_idle <= comb_floor - gen_max and e_idle < 0.0
+            hi_sat = t_idle >= comb_ceiling + mot_max and e_idle > 0.0
+            if not (lo_sat or hi_sat):
+                self._idle_i = _clip(self._idle_i + self.idle_ki * e_idle * dt, *c.idle_i_range)
+        t_unl = max(t_drv, t_idle) if idle_on else t_drv
+
+        # --- requests (only with an intervention)
+        em_req = x["em_req"] if iv else 0.0
+        t_req = em_req * (mot_max if em_req >= 0.0 else gen_max)
+        retard_req = x["retard_req"] if iv else 0.0
+        cut_req = x["cut_req"] if iv else 0.0
+
+        # --- mode: total target, combustion target, air-path target, motor policy
+        active = False
+        wastegate = 0.0
+        if iv == 1:
+            t_tot = min(t_unl, x["limit"])      # limit inf: none received yet
+            active = x["limit"] < t_unl
+            t_comb = t_tot - max(t_req, 0.0)
+            t_air = t_unl
+            # absorb what combustion cannot take away; fill turbo lag only when the
+            # limit does not bind (sport mode)
+            fill_lo = -math.inf
+            fill_hi = math.inf if (mode == 1 and c.sport_fill and not active) else 0.0
+            t_reduced = t_tot
+            self._speed_i = 0.0
+        elif iv == 2:
+            active = True
+            e = x["target"] - w_f
+            t_p = self.speed_kp * e
+            t_tot = self._speed_i + t_p
+            lo, hi = -gen_max - t_req, mot_max - t_req
+            share = _clip(t_p, lo, hi)
+            t_comb = t_tot - share - t_req
+            sat = (t_tot <= comb_floor - gen_max and e < 0.0) or \
+                  (t_tot >= comb_ceiling + mot_max and e > 0.0)
+            if abs(e) < c.speed_i_band and not sat:
+                self._speed_i = _clip(self._speed_i + self.speed_ki * e * dt,
+                                      -c.speed_i_range, c.speed_i_range)
+            t_air = max(t_drv, t_comb)
+            fill_lo, fill_hi = -math.inf, math.inf
+            t_reduced = t_comb
+        else:
+            t_tot = t_unl
+            # governing: the integrator (load estimate) goes to throttle and spark, the
+            # P and D parts to the motor (the spark path's firing delay in a fast loop
+            # would make it ring)
+            t_comb = max(t_drv, self._idle_i) if governs else t_unl
+            t_air = t_unl + (c.idle_reserve if governs else 0.0)
+            if governs:
+                fill_lo, fill_hi = -math.inf, math.inf
+            else:
+                fill_lo, fill_hi = 0.0, (math.inf if (mode == 1 and c.sport_fill) else 0.0)
+            t_reduced = math.inf
+            self._speed_i = 0.0
+
+        # --- throttle hold rule: a deep reduction held for long closes the throttle
+        if iv in (1, 2) and t_unl > c.hold_min_torque and t_reduced < c.hold_ratio * t_unl:
+            self._hold_timer += dt
+        else:
+            self._hold_timer = 0.0
+        if self._hold_timer > c.hold_time:
+            t_air = max(t_comb, 0.0) + c.idle_reserve
+            wastegate = 1.0
+
+        # --- air path
+        throttle = self.throttle_for_torque(t_air, wa, wastegate > 0.5)
+        # --- spark path: from the charge the next firings burn
+        if iv != 2 and pedal >= FULL_PEDAL and t_comb >= t_drv:
+            retard, cut = 0.0, 0    # full load asked: the spark never caps the charge
+            t_ind = math.inf
+        else:
+            t_ind = self.indicated_for_effective(max(t_comb, comb_floor), wa)
+            retard, cut = self.spark_for_torque(t_ind, charge)
+        if cut_req > cut:
+            cut = int(cut_req)
+            if cut < n and charge > 1e-6 and math.isfinite(t_ind):
+                e_need = max(t_ind, 0.0) / charge / (1.0 - cut / n)
+                retard = self.retard_for_efficiency(min(e_need, 1.0))
+        retard = max(retard, retard_req)
+        # --- P1 motor: request plus what combustion cannot deliver (its target clipped
+        # to what the present charge allows, from all cut to optimal spark)
+        level = _clip(t_comb, comb_floor, comb_ceiling)
+        if iv == 2:
+            t_motor = t_tot - level
+        else:
+            t_motor = t_req + _clip(t_tot - max(t_req, 0.0) - level, fill_lo, fill_hi)
+        t_motor = _clip(t_motor, -gen_max, mot_max)
+        if t_motor >= 0.0:
+            em = t_motor / mot_max if mot_max > 0.0 else 0.0
+        else:
+            em = t_motor / gen_max if gen_max > 0.0 else 0.0
+        # --- e-turbo: pedal high and the turbo lagging its target
+        tb = self._tb
+        tc_target = interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, wa, throttle) \
+            * (1.0 - wastegate)
+        if pedal >= c.eturbo_pedal and tc_target > 1.0:
+            if self._m_tc < c.eturbo_on * tc_target:
+                self._eturbo = True
+            elif self._m_tc > c.eturbo_off * tc_target:
+                self._eturbo = False
+        else:
+            self._eturbo = False
+
+        if not self._started:
+            self._fire = [charge * self.retard_efficiency(retard) if k >= cut else 0.0
+                          for k in range(n)]
+            self._started = True
+        t_est = self.effective_for_indicated(sum(self._fire) / n, wa)
+        self.diagnostics = {
+            "driver_demand": t_drv, "idle_demand": t_idle if idle_on else math.nan,
+            "total_demand": t_tot, "combustion_target": t_comb, "air_target": t_air,
+            "charge": charge, "combustion_level": level, "speed_filtered": w_f,
+            "idle_integrator": self._idle_i, "speed_integrator": self._speed_i,
+            "hold_timer": self._hold_timer,
+        }
+        return EcuOutputs(
+            throttle=_clip(throttle, 0.0, 1.0),
+            ignition_retard=_clip(retard, 0.0, self.retard_max),
+            ignition_cut=float(_clip(cut, 0, n)),
+            emotor_demand=_clip(em, -1.0, 1.0),
+            eturbo_assist=1.0 if self._eturbo else 0.0,
+            wastegate=wastegate,
+            torque_estimate=_clip(t_est, *TORQUE_RANGE),
+            emotor_torque_estimate=_clip(self._m_em, -500.0, 500.0),
+            max_torque_available=_clip(fl_eff + mot_max, *TORQUE_RANGE),
+            intervention_active=active,
+        )

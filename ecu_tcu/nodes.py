@@ -1,0 +1,199 @@
+"""The controllers as CAN nodes: ECU, TCU and driver, each talking only through the bus.
+
+A :class:`ControllerNode` listens to some messages of the contract (checking their
+E2E protection and freshness) and sends its own (alive counter + CRC, at their DBC
+cycle times). Values cross the node boundary in SI units, converted with
+:data:`plant.units.UNITS` from the DBC units, the same single place the plant server
+uses. Any node can be replaced by a real unit on the bus.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable
+
+import can
+
+from ecu_tcu.ecu import Ecu, EcuInputs
+from ecu_tcu.tcu import Tcu, TcuInputs
+from hil.codec import DbcCodec, MessageCodec
+from hil.e2e import E2EConfig, E2EReceiver, E2ESender, E2EStatus
+from plant.units import UNITS
+
+TIMEOUT_FACTOR = 3
+
+
+class ControllerNode:
+    """Receive/decode the listened messages, encode/send the node's own."""
+
+    def __init__(self, bus: can.BusABC, codec: DbcCodec, e2e: dict[str, E2EConfig],
+                 listens: tuple[str, ...], sends: tuple[str, ...], tick: float = 1e-3):
+        self.bus = bus
+        self.codec = codec
+        self.tick = tick
+        self.rx = {(codec.by_name[n].frame_id, codec.by_name[n].is_extended): codec.by_name[n]
+                   for n in listens}
+        self.receivers = {n: E2EReceiver(e2e[n]) for n in listens if n in e2e}
+        self.senders = {n: E2ESender(e2e[n]) for n in sends if n in e2e}
+        self.tx = {n: codec.by_name[n] for n in sends}
+        self.values: dict[str, dict[str, float]] = {}
+        self.last_rx: dict[str, float] = {}
+        self.counts: Counter = Counter()
+
+    # --- receive --------------------------------------------------------------------
+    def poll(self, now: float, limit: int = 256) -> None:
+        for _ in range(limit):
+            msg = self.bus.recv(timeout=0)
+            if msg is None:
+                return
+            mc = self.rx.get((msg.arbitration_id, bool(msg.is_extended_id)))
+            if mc is None or msg.is_error_frame or msg.is_remote_frame:
+                continue
+            data = bytes(msg.data)
+            if len(data) != mc.length:
+                self.counts["bad_length"] += 1
+                continue
+            rcv = self.receivers.get(mc.name)
+            if rcv is not None and rcv.check(data) is E2EStatus.CRC_ERROR:
+                self.counts["e2e_errors"] += 1
+                continue
+            self.values[mc.name] = _to_si(mc, mc.decode(data))
+            self.last_rx[mc.name] = now
+
+    def fresh(self, name: str, now: float) -> bool:
+        """Received within TIMEOUT_FACTOR cycle times."""
+        t = self.last_rx.get(name)
+        cycle = (self.codec.by_name[name].message.cycle_time or 0) * 1e-3
+        return t is not None and now - t <= TIMEOUT_FACTOR * cycle + 1e-9
+
+    def get(self, name: str, signal: str, default: float = 0.0) -> float:
+        return self.values.get(name, {}).get(signal, default)
+
+    # --- send ---------------------------------------------------------------------------
+    def due(self, name: str, k: int) -> bool:
+        cycle = round((self.tx[name].message.cycle_time or 1) * 1e-3 / self.tick)
+        return k % max(1, cycle) == 0
+
+    def send(self, name: str, si: dict[str, float], now: float) -> None:
+        mc = self.tx[name]
+        vals = list(mc.initial)
+        for sig, v in si.items():
+            pos = mc.index[sig]
+            f = UNITS[mc.signals[pos].unit or ""][1]
+            x = v / f
+            if not math.isfinite(x):
+                x = mc.initial[pos]
+            vals[pos] = min(mc.maximum[pos], max(mc.minimum[pos], x))
+        sender = self.senders.get(name)
+        if sender is not None:
+            vals[mc.index[sender.cfg.counter_signal]] = sender.next_counter()
+            data = sender.seal(mc.encode(vals))
+        else:
+            data = mc.encode(vals)
+        msg = can.Message(arbitration_id=mc.frame_id, data=data, is_fd=mc.is_fd,
+                          bitrate_switch=mc.is_fd, is_extended_id=mc.is_extended,
+                          timestamp=now)
+        try:
+            self.bus.send(msg, timeout=0)
+        except can.CanError:
+            self.counts["tx_dropped"] += 1
+
+
+def _to_si(mc: MessageCodec, values: list[float]) -> dict[str, float]:
+    return {n: v * UNITS[s.unit or ""][1] for n, s, v in zip(mc.names, mc.signals, values)}
+
+
+class EcuNode(ControllerNode):
+    LISTENS = ("PLANT_Fast", "PLANT_Hydraulics", "DRIVER_Inputs", "TCU_TorqueRequest")
+    SENDS = ("ECU_Control", "ECU_TorqueEstimate")
+
+    def __init__(self, bus, codec, e2e, ecu: Ecu, tick: float = 1e-3) -> None:
+        super().__init__(bus, codec, e2e, self.LISTENS, self.SENDS, tick)
+        self.ecu = ecu
+        self.out = None
+
+    def step(self, k: int, now: float) -> None:
+        self.poll(now)
+        g = self.get
+        tcu_ok = self.fresh("TCU_TorqueRequest", now)
+        inp = EcuInputs(
+            pedal=g("DRIVER_Inputs", "AcceleratorPedal"),
+            drive_mode=int(g("DRIVER_Inputs", "DriveMode")),
+            engine_speed=g("PLANT_Fast", "EngineSpeed"),
+            engine_speed_avg=g("PLANT_Fast", "EngineSpeedAvg"),
+            engaged_gear=int(g("PLANT_Hydraulics", "EngagedGear")),
+            intervention=int(g("TCU_TorqueRequest", "InterventionType")) if tcu_ok else 0,
+            torque_limit=g("TCU_TorqueRequest", "TorqueLimit", 1500.0),
+            retard_request=g("TCU_TorqueRequest", "RetardRequest"),
+            cut_request=g("TCU_TorqueRequest", "CutRequest"),
+            emotor_request=g("TCU_TorqueRequest", "EmotorRequest") if tcu_ok else 0.0,
+            speed_target=g("TCU_TorqueRequest", "SpeedTarget"))
+        o = self.out = self.ecu.step(inp)
+        self.send("ECU_Control", {"ThrottleDemand": o.throttle,
+                                  "IgnitionRetard": o.ignition_retard,
+                                  "IgnitionCut": round(o.ignition_cut),
+                                  "EmotorDemand": o.emotor_demand,
+                                  "EturboAssist": o.eturbo_assist,
+                                  "Wastegate": o.wastegate}, now)
+        if self.due("ECU_TorqueEstimate", k):
+            self.send("ECU_TorqueEstimate", {
+                "EngineTorqueEstimate": o.torque_estimate,
+                "EmotorTorqueEstimate": o.emotor_torque_estimate,
+                "MaxTorqueAvailable": o.max_torque_available,
+                "InterventionActive": float(o.intervention_active)}, now)
+
+
+class TcuNode(ControllerNode):
+    LISTENS = ("PLANT_Fast", "PLANT_Hydraulics", "PLANT_Driveline", "PLANT_Status",
+               "DRIVER_Inputs", "ECU_TorqueEstimate")
+    SENDS = ("TCU_Valves", "TCU_TorqueRequest")
+    VALVES = ("ValveA_Minus", "ValveA_Plus", "ValveB_Minus", "ValveB_Plus", "ValveC_Minus",
+              "ValveC_Plus", "ValveD_Minus", "ValveD_Plus")
+
+    def __init__(self, bus, codec, e2e, tcu: Tcu, tick: float = 1e-3) -> None:
+        super().__init__(bus, codec, e2e, self.LISTENS, self.SENDS, tick)
+        self.tcu = tcu
+        self.out = None
+
+    def step(self, k: int, now: float) -> None:
+        self.poll(now)
+        g = self.get
+        inp = TcuInputs(
+            t=now,
+            shift_request=int(g("DRIVER_Inputs", "ShiftRequest")),
+            pedal=g("DRIVER_Inputs", "AcceleratorPedal"),
+            drive_mode=int(g("DRIVER_Inputs", "DriveMode")),
+            engine_speed=g("PLANT_Fast", "EngineSpeed"),
+            input_shaft_speed=g("PLANT_Fast", "InputShaftSpeed"),
+            output_shaft_speed=g("PLANT_Fast", "OutputShaftSpeed"),
+            forks=tuple(g("PLANT_Fast", f"ForkPosition{r}") for r in "ABCD"),
+            clutch_position=g("PLANT_Fast", "ClutchPosition"),
+            engaged_gear=int(g("PLANT_Hydraulics", "EngagedGear")),
+            engine_torque_estimate=g("ECU_TorqueEstimate", "EngineTorqueEstimate"),
+            plant_faults=int(g("PLANT_Status", "PlantFaultFlags")),
+            sensors_ok=k < 5 or self.fresh("PLANT_Fast", now))
+        o = self.out = self.tcu.step(inp)
+        frame = {"LineValveCurrent": o.line_valve, "ClutchPositionDemand": o.clutch_demand}
+        frame.update(dict(zip(self.VALVES, o.valves)))
+        self.send("TCU_Valves", frame, now)
+        if self.due("TCU_TorqueRequest", k):
+            self.send("TCU_TorqueRequest", {
+                "InterventionType": o.intervention, "TorqueLimit": o.torque_limit,
+                "RetardRequest": o.retard_request, "CutRequest": o.cut_request,
+                "EmotorRequest": o.emotor_request, "SpeedTarget": o.speed_target}, now)
+
+
+class DriverNode(ControllerNode):
+    """Pedals, paddles, drive mode and road grade from functions of time."""
+
+    SENDS = ("DRIVER_Inputs",)
+
+    def __init__(self, bus, codec, e2e, inputs: Callable[[float], dict[str, float]],
+                 tick: float = 1e-3) -> None:
+        super().__init__(bus, codec, e2e, (), self.SENDS, tick)
+        self.inputs = inputs
+
+    def step(self, k: int, now: float) -> None:
+        if self.due("DRIVER_Inputs", k):
+            self.send("DRIVER_Inputs", self.inputs(now), now)

@@ -1,0 +1,159 @@
+"""Plant server + ECU + TCU + driver on one virtual bus, in lockstep.
+
+Each 1 ms tick runs the driver, the ECU, the TCU and then the plant server, in that
+order, all on python-can's virtual bus: the controllers' frames of tick k reach the
+plant in tick k, the plant's frames of tick k reach the controllers in tick k+1 (one
+tick of bus delay, like a real 1 ms frame). Deterministic and as fast as the
+machine; the same nodes run as separate processes in wall-clock time too.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from ecu_tcu.ecu import Ecu
+from ecu_tcu.nodes import DriverNode, EcuNode, TcuNode
+from ecu_tcu.strategies import PHASES, ShiftCalibration
+from ecu_tcu.tcu import Tcu
+from hil.clock import VirtualClock
+from hil.e2e import load_e2e
+from hil.mapping import load_contract
+from hil.paths import default_e2e
+from hil.server import PlantServer
+from plant import signals as S
+from plant.params import PlantParams, load_params
+from plant.plant import OperatingPoint, Plant
+
+RPM = math.pi / 30.0
+_channels = itertools.count()
+
+
+@dataclass
+class SystemResult:
+    t: np.ndarray
+    outputs: np.ndarray            # plant outputs per tick
+    phase: np.ndarray              # TCU phase per tick
+    ecu: np.ndarray                # throttle, retard, cut, emotor demand per tick
+    clutch_demand: np.ndarray
+    history: list = field(default_factory=list)
+    fault: str = ""
+    t_request: float = 0.0
+    wall_time: float = 0.0
+    server_summary: dict = field(default_factory=dict)
+
+    def out(self, name: str) -> np.ndarray:
+        return self.outputs[:, S.OUTPUT_INDEX[name]]
+
+
+def shift_speed_start(params: PlantParams, gear: int, engine_rpm: float) -> float:
+    """Vehicle speed (m/s) at which gear `gear` turns the engine at engine_rpm."""
+    d, v = params.driveline, params.vehicle
+    return engine_rpm * RPM / (d.gear_ratios[gear - 1] * d.final_drive_ratio) * v.wheel_radius
+
+
+def run_shift(gear_from: int, gear_to: int, strategy: str = "conventional",
+              pedal: float = 1.0, params: PlantParams | None = None,
+              calibration: ShiftCalibration | None = None, start_rpm: float = 5500.0,
+              shift_rpm: float = 6800.0, duration: float = 1.3, log_path: Path | None = None,
+              fault_at: tuple[float, str] | None = None) -> SystemResult:
+    """One paddle shift gear_from -> gear_to at `pedal`, in lockstep on a virtual bus.
+
+    The run starts at start_rpm in gear_from; the driver pulls the paddle when the
+    engine reaches shift_rpm, not before 0.25 s (the KPIs' reference window) and
+    at the latest at 0.4 s (a downshift is requested at 0.2 s).
+
+    fault_at: (time, kind) injects a fault for the abort tests: "sensor" stops the
+    plant's frames reaching the TCU; "valve" cuts the current of the new gear's valve
+    (a broken solenoid wire), so the synchronisation cannot finish.
+    """
+    params = params or load_params()
+    plant = Plant(params)
+    v0 = shift_speed_start(params, gear_from, start_rpm)
+    plant.initialize(OperatingPoint(gear=gear_from, vehicle_speed=v0, throttle=pedal))
+    contract = load_contract()
+    db_codec = contract.codec
+    e2e = load_e2e(default_e2e(), db_codec.db)
+    channel = f"system-{next(_channels)}"
+    buses = [can.Bus(interface="virtual", channel=channel, rx_queue_size=20000)
+             for _ in range(4)]
+    recorder = None
+    if log_path is not None:
+        from hil.recorder import Recorder
+        recorder = Recorder(log_path)
+    server = PlantServer(plant, buses[0], contract, VirtualClock(), recorder)
+    ecu = EcuNode(buses[1], db_codec, e2e, Ecu(params))
+    tcu = TcuNode(buses[2], db_codec, e2e, Tcu(params, strategy, calibration,
+                                                auto_shift=False))
+    up = gear_to > gear_from
+    request = {"t": math.inf}
+
+    def driver_inputs(t: float) -> dict[str, float]:
+        # the driver hears the engine: paddle at shift_rpm (downshifts at 0.2 s)
+        if request["t"] == math.inf and (
+                (up and t >= 0.25 and (plant.output("engine_speed") >= shift_rpm * RPM
+                                       or t >= 0.4))
+                or (not up and t >= 0.2)):
+            request["t"] = t
+        req = (1 if up else 2) if request["t"] <= t < request["t"] + 0.05 else 0
+        return {"AcceleratorPedal": pedal, "BrakePedal": 0.0, "ShiftRequest": req,
+                "DriveMode": 1.0, "RoadGrade": 0.0}
+
+    driver = DriverNode(buses[3], db_codec, e2e, driver_inputs)
+    n = round(duration / plant.tick)
+    outputs = np.zeros((n, len(S.OUTPUTS)))
+    phase = np.zeros(n, dtype=int)
+    ecu_out = np.zeros((n, 4))
+    clutch = np.zeros(n)
+    start = time.perf_counter()
+    try:
+        for k in range(n):
+            now = k * plant.tick
+            if fault_at and fault_at[1] == "sensor" and now >= fault_at[0]:
+                tcu.rx = {}                     # the TCU stops hearing the plant
+            if fault_at and fault_at[1] == "valve" and now >= fault_at[0]:
+                _cut_valve(tcu, params, gear_to)
+            driver.step(k, now)
+            ecu.step(k, now)
+            tcu.step(k, now)
+            server.tick(now)
+            outputs[k] = plant.y
+            phase[k] = tcu.out.phase
+            o = ecu.out
+            ecu_out[k] = (o.throttle, o.ignition_retard, o.ignition_cut, o.emotor_demand)
+            clutch[k] = tcu.out.clutch_demand
+    finally:
+        wall = time.perf_counter() - start
+        if recorder is not None:
+            recorder.close()
+        for b in buses:
+            b.shutdown()
+    return SystemResult(t=np.arange(n) * plant.tick, outputs=outputs, phase=phase,
+                        ecu=ecu_out, clutch_demand=clutch, history=list(tcu.tcu.history),
+                        fault=tcu.tcu.fault, t_request=request["t"], wall_time=wall,
+                        server_summary=server.summary())
+
+
+def _cut_valve(node: TcuNode, params: PlantParams, gear: int) -> None:
+    """Fault injection: the new gear's chamber valve gets no current from now on."""
+    t = params.transmission
+    idx = 2 * t.gear_rail[gear - 1] + (1 if t.gear_side[gear - 1] > 0 else 0)
+    step = node.tcu.step
+    if getattr(step, "cut", False):
+        return
+
+    def broken(inp):
+        out = step(inp)
+        out.valves[idx] = 0.0
+        return out
+    broken.cut = True
+    node.tcu.step = broken
+
+
+__all__ = ["run_shift", "SystemResult", "PHASES"]

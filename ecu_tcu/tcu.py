@@ -1,0 +1,303 @@
+"""Reference TCU: shift scheduling, the shift state machine, actuator loops, faults.
+
+Pure controller (SI units, no CAN): :meth:`Tcu.step` takes the sensor values a real
+TCU gets from the plant's frames and returns valve currents, the clutch position
+demand and the torque intervention request for the ECU (thesis 5.6, chapter 6).
+The phase logic of each strategy is described in :mod:`ecu_tcu.strategies`.
+
+Fault reactions: a plant fault bit, stale sensor frames or a phase that exceeds its
+time limit (e.g. a synchronisation that does not finish) abort the shift into the
+safe state (rails to neutral, clutch open, no intervention) and report why.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from ecu_tcu.actuators import ClutchIn, RailPositioner
+from ecu_tcu.strategies import (ABORT, CLUTCH_IN, DRIVE, GEAR_OUT, INTERVENTION_NONE,
+                                INTERVENTION_SPEED, INTERVENTION_TORQUE, PHASES, SPEED_MATCH,
+                                SYNC, TORQUE_DOWN, ShiftCalibration, ShiftContext, sequence)
+from plant.params import PlantParams, load_params
+
+RPM = math.pi / 30.0
+RAIL_NAMES = ("a", "b", "c", "d")
+
+
+@dataclass
+class TcuInputs:
+    t: float = 0.0
+    shift_request: int = 0          # 0 none, 1 up, 2 down (paddles)
+    pedal: float = 0.0
+    drive_mode: int = 0             # 0 comfort, 1 sport
+    engine_speed: float = 0.0       # rad/s
+    input_shaft_speed: float = 0.0
+    output_shaft_speed: float = 0.0
+    forks: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)   # m
+    clutch_position: float = 0.0
+    engaged_gear: int = 0
+    engine_torque_estimate: float = 0.0
+    plant_faults: int = 0
+    sensors_ok: bool = True
+
+
+@dataclass
+class TcuOutputs:
+    line_valve: float = 1.0
+    valves: list[float] = field(default_factory=lambda: [0.0] * 8)   # a-, a+, b-, b+, ...
+    clutch_demand: float = 1.0
+    intervention: int = INTERVENTION_NONE
+    torque_limit: float = 1500.0
+    retard_request: float = 0.0
+    cut_request: float = 0.0
+    emotor_request: float = 0.0
+    speed_target: float = 0.0
+    phase: int = DRIVE
+
+
+class Tcu:
+    """The shift controller."""
+
+    def __init__(self, params: PlantParams | None = None, strategy: str = "conventional",
+                 calibration: ShiftCalibration | None = None, dt: float = 1e-3,
+                 auto_shift: bool = True) -> None:
+        self.params = params or load_params()
+        sequence(strategy, True)            # validates the name
+        self.strategy = strategy
+        self.cal = calibration or ShiftCalibration()
+        self.dt = dt
+        self.auto_shift = auto_shift
+        d, t = self.params.driveline, self.params.transmission
+        self.ratios = list(d.gear_ratios)
+        self.rail = list(t.gear_rail)
+        self.side = list(t.gear_side)
+        self.x_end = t.end_position
+        self.x_dog = t.dog_position
+        self.bite = float(self.params.clutch.clamp_force.x[1])
+        self.positioners = [RailPositioner() for _ in RAIL_NAMES]
+        self.clutch_in = ClutchIn(bite=self.bite + 0.02)
+        self.gear = 0
+        self.shift: ShiftContext | None = None
+        self.fault = ""
+        self.last_request = 0
+        self.t_last_shift = -math.inf
+        self.history: list[tuple[float, str]] = []
+        self._seq: tuple[int, ...] = ()
+        self._clutch_cmd = 1.0
+
+    # --- public -----------------------------------------------------------------
+    @property
+    def phase(self) -> int:
+        if self.fault:
+            return ABORT
+        return self.shift.phase if self.shift else DRIVE
+
+    def start_shift(self, gear_to: int, t: float) -> bool:
+        """Begin a shift from the current gear; False if not possible now."""
+        if self.shift is not None or self.fault or not 1 <= gear_to <= len(self.ratios) \
+                or gear_to == self.gear or self.gear == 0:
+            return False
+        up = gear_to > self.gear
+        self._seq = sequence(self.strategy, up)
+        self.shift = ShiftContext(gear_from=self.gear, gear_to=gear_to, t_start=t,
+                                  t_phase=t, phase=self._seq[0])
+        self.history.append((t, f"shift {self.gear}->{gear_to} ({self.strategy})"))
+        return True
+
+    def step(self, inp: TcuInputs) -> TcuOutputs:
+        if self.shift is None and not self.fault:
+            self.gear = inp.engaged_gear or self.gear
+            self._schedule(inp)
+        out = TcuOutputs(clutch_demand=self._clutch_cmd)
+        if self.fault:
+            self._safe_state(inp, out)
+        elif self.shift is not None:
+            self._check_faults(inp)
+            if self.fault:
+                self._safe_state(inp, out)
+            else:
+                self._run_phase(inp, out)
+        else:
+            self._hold_gear(inp, out)
+            out.clutch_demand = self._clutch_cmd = 1.0
+        out.phase = self.phase
+        return out
+
+    # --- scheduling ---------------------------------------------------------------
+    def _schedule(self, inp: TcuInputs) -> None:
+        req = inp.shift_request
+        if req != self.last_request and req in (1, 2):          # paddle edge
+            self.start_shift(self.gear + (1 if req == 1 else -1), inp.t)
+        self.last_request = req
+        if self.shift is None and self.auto_shift and self.gear:
+            self._auto(inp)
+
+    def upshift_speed(self, pedal: float, mode: int) -> float:
+        """Automatic upshift engine speed (rad/s) over pedal, per drive mode."""
+        rpm = 2200 + 3800 * pedal if mode == 0 else 4000 + 3600 * pedal
+        return min(rpm, 7600.0) * RPM
+
+    def _auto(self, inp: TcuInputs) -> None:
+        if inp.t - self.t_last_shift < 0.8 or inp.pedal < 0.05:
+            return
+        if self.gear < len(self.ratios) and inp.engine_speed > self.upshift_speed(
+                inp.pedal, inp.drive_mode):
+            self.start_shift(self.gear + 1, inp.t)
+        elif self.gear > 1 and inp.engine_speed < 1300 * RPM and inp.pedal > 0.2:
+            self.start_shift(self.gear - 1, inp.t)
+
+    # --- phases -------------------------------------------------------------------
+    def _next_phase(self, inp: TcuInputs) -> None:
+        s = self.shift
+        i = self._seq.index(s.phase)
+        if i + 1 < len(self._seq):
+            s.phase = self._seq[i + 1]
+            s.t_phase = inp.t
+            self.history.append((inp.t, PHASES[s.phase]))
+        else:
+            self.history.append((inp.t, "done"))
+            self.gear = s.gear_to
+            self.t_last_shift = inp.t
+            self.shift = None
+
+    def _timeout(self, phase: int) -> float:
+        c = self.cal
+        return {TORQUE_DOWN: c.timeout_torque_down, GEAR_OUT: c.timeout_gear_out,
+                SPEED_MATCH: c.timeout_speed_match, SYNC: c.timeout_sync,
+                CLUTCH_IN: c.timeout_clutch_in}[phase]
+
+    def _check_faults(self, inp: TcuInputs) -> None:
+        s = self.shift
+        if inp.plant_faults:
+            self._abort(inp.t, f"plant fault bits {inp.plant_faults}")
+        elif not inp.sensors_ok:
+            self._abort(inp.t, "plant sensor frames timed out")
+        elif inp.t - s.t_phase > self._timeout(s.phase):
+            self._abort(inp.t, f"{PHASES[s.phase]} did not finish within "
+                        f"{self._timeout(s.phase) * 1e3:.0f} ms")
+
+    def _abort(self, t: float, why: str) -> None:
+        self.fault = why
+        self.history.append((t, f"abort: {why}"))
+
+    def _run_phase(self, inp: TcuInputs, out: TcuOutputs) -> None:
+        s = self.shift
+        tau = inp.t - s.t_phase
+        handler = {TORQUE_DOWN: self._torque_down, GEAR_OUT: self._gear_out,
+                   SPEED_MATCH: self._speed_match, SYNC: self._sync,
+                   CLUTCH_IN: self._clutch_in}[s.phase]
+        if handler(inp, out, tau):
+            self._next_phase(inp)
+        self._clutch_cmd = out.clutch_demand
+
+    def _partial(self) -> bool:
+        return self.strategy == "partial-clutch" and self.shift.gear_to > self.shift.gear_from
+
+    def _sync_speed(self, inp: TcuInputs) -> float:
+        """Input-shaft (and engine) speed of the new gear at the current output speed."""
+        return inp.output_shaft_speed * self.ratios[self.shift.gear_to - 1]
+
+    def _torque_down(self, inp: TcuInputs, out: TcuOutputs, tau: float) -> bool:
+        s, c = self.shift, self.cal
+        if tau == 0.0:
+            s.torque_at_start = max(inp.engine_torque_estimate, 0.0)
+        f = min(1.0, tau / c.torque_down_time)
+        out.intervention = INTERVENTION_TORQUE
+        out.torque_limit = (1.0 - f) * s.torque_at_start
+        self._hold_gear(inp, out, gear=s.gear_from)
+        if self._partial():
+            out.clutch_demand = 1.0
+            return f >= 1.0 and inp.engine_torque_estimate < c.low_torque
+        out.clutch_demand = max(0.0, 1.0 - tau / c.clutch_open_time)
+        return out.clutch_demand == 0.0 and inp.clutch_position < self.bite
+
+    def _gear_out(self, inp: TcuInputs, out: TcuOutputs, tau: float) -> bool:
+        s, c = self.shift, self.cal
+        out.intervention = INTERVENTION_TORQUE
+        out.torque_limit = 0.0
+        out.clutch_demand = 1.0 if self._partial() else 0.0
+        if not self._partial():
+            out.emotor_request = c.emotor_pull
+        r = self.rail[s.gear_from - 1]
+        self._drive_rail(out, r, inp.forks[r], 0.0)
+        return abs(inp.forks[r]) < c.neutral_band
+
+    def _speed_match(self, inp: TcuInputs, out: TcuOutputs, tau: float) -> bool:
+        """Partial-clutch: clutch closed, engine and motor pull the input side down."""
+        target = self._sync_speed(inp)
+        out.intervention = INTERVENTION_SPEED
+        out.speed_target = target
+        remaining = abs(inp.input_shaft_speed - target)
+        band = self.cal.match_band
+        # open the clutch on the way in, so it is at its partial opening when the
+        # synchronizer takes over (the actuator needs ~80 ms for its travel)
+        f = min(1.0, max(0.0, (2.5 * band - remaining) / (1.5 * band)))
+        out.clutch_demand = 1.0 - f * self.cal.clutch_opening
+        return remaining < band
+
+    def _sync(self, inp: TcuInputs, out: TcuOutputs, tau: float) -> bool:
+        s, c = self.shift, self.cal
+        g = s.gear_to - 1
+        r = self.rail[g]
+        out.intervention = INTERVENTION_SPEED
+        out.speed_target = self._sync_speed(inp) + c.sync_speed_offset
+        if self._partial():
+            out.clutch_demand = 1.0 - c.clutch_opening
+        else:
+            out.clutch_demand = 0.0
+        self._drive_rail(out, r, inp.forks[r], self.side[g] * self.x_end)
+        if self.side[g] * inp.forks[r] > self.x_dog + 0.5e-3:
+            self.clutch_in.start(out.clutch_demand)
+            return True
+        return False
+
+    def _clutch_in(self, inp: TcuInputs, out: TcuOutputs, tau: float) -> bool:
+        s, c = self.shift, self.cal
+        self._hold_gear(inp, out, gear=s.gear_to)
+        slip = inp.engine_speed - inp.input_shaft_speed
+        if (not self._partial() and abs(slip) > c.clutch_match_slip
+                and tau < c.clutch_match_wait):
+            # speed matching still under way: wait at the bite point, let the ECU pull
+            out.clutch_demand = self.clutch_in.demand
+            out.intervention = INTERVENTION_SPEED
+            out.speed_target = inp.input_shaft_speed + c.sync_speed_offset
+            s.t_phase_clutch = inp.t
+            return False
+        out.clutch_demand = self.clutch_in.step(slip, self.dt)
+        if self._partial():
+            out.clutch_demand = min(1.0, out.clutch_demand + 4.0 * tau)  # quick re-close
+        tau = inp.t - getattr(s, "t_phase_clutch", s.t_phase)
+        f = min(1.0, tau / c.torque_up_time)
+        if abs(slip) > 3 * self.clutch_in.lock_slip and f < 1.0 and not self._partial():
+            out.intervention = INTERVENTION_SPEED
+            out.speed_target = inp.input_shaft_speed + c.sync_speed_offset
+        else:
+            out.intervention = INTERVENTION_TORQUE if f < 1.0 else INTERVENTION_NONE
+            out.torque_limit = 1500.0 * f if f < 1.0 else 1500.0
+        return out.clutch_demand >= 1.0 and inp.clutch_position > 0.95 and f >= 1.0
+
+    # --- actuators ------------------------------------------------------------------
+    def _drive_rail(self, out: TcuOutputs, rail: int, x: float, target: float,
+                    i_max: float | None = None) -> None:
+        i_minus, i_plus = self.positioners[rail].currents(x, target, self.dt, i_max)
+        out.valves[2 * rail] = i_minus
+        out.valves[2 * rail + 1] = i_plus
+
+    def _hold_gear(self, inp: TcuInputs, out: TcuOutputs, gear: int | None = None) -> None:
+        """Keep the engaged sleeve pressed into its gear with a small current."""
+        g = gear if gear is not None else self.gear
+        if not g:
+            return
+        r = self.rail[g - 1]
+        side = self.side[g - 1]
+        out.valves[2 * r + (1 if side > 0 else 0)] = self.cal.hold_current
+
+    def _safe_state(self, inp: TcuInputs, out: TcuOutputs) -> None:
+        """Abort: every rail to neutral, clutch open, no torque intervention."""
+        out.clutch_demand = self._clutch_cmd = 0.0
+        out.intervention = INTERVENTION_NONE
+        for r in range(len(RAIL_NAMES)):
+            if abs(inp.forks[r]) > self.cal.neutral_band:
+                self._drive_rail(out, r, inp.forks[r], 0.0)
+        self.shift = None

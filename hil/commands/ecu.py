@@ -1,0 +1,29 @@
+"""``amt-hil ecu``: the reference ECU as its own CAN node, in real time."""
+
+from __future__ import annotations
+
+import argparse
+
+from ecu_tcu.ecu import Ecu
+from ecu_tcu.nodes import EcuNode
+from ecu_tcu.runner import run_realtime
+from hil.commands.node_common import add_bus_options, open_node_bus
+from plant.params import load_params
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("ecu", help="run the reference ECU as a CAN node",
+                       description=__doc__)
+    add_bus_options(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    bus, codec, e2e = open_node_bus(args)
+    node = EcuNode(bus, codec, e2e, Ecu(load_params(args.params)))
+    try:
+        n = run_realtime(node.step, args.duration)
+    finally:
+        bus.shutdown()
+    print(f"ecu: {n} ticks, counters {dict(node.counts)}")
+    return 0

@@ -1,0 +1,181 @@
+"""``amt-hil shift``: one upshift (or downshift) of plant + ECU + TCU + driver.
+
+By default all four nodes run in one process on python-can's virtual bus in
+lockstep (fast, deterministic). DIR receives the candump log of the whole bus
+(``bus.log``), the decoded signal traces (``traces.csv``), the KPIs (``kpi.json``)
+and the overview plot in the layout of thesis Fig. 36 (``shift.png``); the KPI
+table is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ecu_tcu.kpi import ShiftTrace, shift_kpis
+from ecu_tcu.strategies import PHASES, STRATEGIES, ShiftCalibration
+from ecu_tcu.system import SystemResult, run_shift
+from plant import signals as S
+from plant.errors import ParameterError
+from plant.params import load_params
+
+RPM = 30.0 / math.pi
+
+KPI_ROWS = (("shift_time_s", "shift time (acceleration hole)", 1e3, "ms"),
+            ("torque_interruption_Nms", "torque interruption", 1.0, "N*m*s"),
+            ("jerk_peak_ms3", "peak jerk", 1.0, "m/s^3"),
+            ("jerk_rms_ms3", "RMS jerk", 1.0, "m/s^3"),
+            ("vdv_ms175", "vibration dose value", 1.0, "m/s^1.75"),
+            ("slip_at_engagement_rads", "sync slip at dog engagement", RPM, "rpm"),
+            ("energy_clutch_J", "clutch energy", 1.0, "J"),
+            ("energy_sync_J", "synchronizer energy", 1.0, "J"),
+            ("driveshaft_torque_peak_Nm", "peak driveshaft torque", 1.0, "N*m"),
+            ("engine_speed_undershoot_rads", "engine speed undershoot", RPM, "rpm"),
+            ("engine_speed_overshoot_rads", "engine speed overshoot", RPM, "rpm"))
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("shift", help="one shift of plant + ECU + TCU over CAN, with KPIs",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--from", dest="gear_from", type=int, default=1, help="gear before [1]")
+    p.add_argument("--to", dest="gear_to", type=int, default=2, help="gear after [2]")
+    p.add_argument("--strategy", choices=STRATEGIES, default="conventional")
+    p.add_argument("--pedal", type=float, default=100.0, help="accelerator pedal, %% [100]")
+    p.add_argument("--clutch-opening", type=float, default=None,
+                   help="partial-clutch: %% of clutch travel opened at the sync [100]")
+    p.add_argument("--start-rpm", type=float, default=5500.0,
+                   help="engine speed when the run starts, rpm [5500]")
+    p.add_argument("--shift-rpm", type=float, default=6800.0,
+                   help="the driver pulls the paddle at this engine speed, rpm [6800]")
+    p.add_argument("--params", default=None, help="plant parameter file [built-in]")
+    p.add_argument("--out", default="out/shift", help="output directory [out/shift]")
+    p.set_defaults(func=run)
+
+
+def calibration(args: argparse.Namespace) -> ShiftCalibration:
+    cal = ShiftCalibration()
+    if args.clutch_opening is not None:
+        if not 0.0 <= args.clutch_opening <= 100.0:
+            raise ParameterError("command line", "--clutch-opening",
+                                 f"value {args.clutch_opening} out of range [0, 100]")
+        cal.clutch_opening = args.clutch_opening / 100.0
+    return cal
+
+
+def run(args: argparse.Namespace) -> int:
+    params = load_params(args.params)
+    n = len(params.driveline.gear_ratios)
+    for name, g in (("--from", args.gear_from), ("--to", args.gear_to)):
+        if not 1 <= g <= n:
+            raise ParameterError("command line", name, f"gear {g} not in 1..{n}")
+    if abs(args.gear_to - args.gear_from) != 1:
+        raise ParameterError("command line", "--to", "shifts go one gear up or down")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = run_shift(args.gear_from, args.gear_to, args.strategy, args.pedal / 100.0, params,
+                    calibration(args), start_rpm=args.start_rpm, shift_rpm=args.shift_rpm,
+                    log_path=out / "bus.log")
+    kpis = kpis_of(res, args.gear_from, args.gear_to)
+    write_outputs(out, res, kpis)
+    print(kpi_table({f"{args.strategy} {args.gear_from}->{args.gear_to}": kpis}))
+    print(f"lockstep: {res.t[-1] + 1e-3:.2f} s simulated in {res.wall_time:.2f} s wall time "
+          f"({(res.t[-1] + 1e-3) / res.wall_time:.1f}x real time)")
+    if res.fault:
+        print(f"shift aborted: {res.fault}")
+    print(f"-> {out / 'shift.png'}, {out / 'kpi.json'}, {out / 'traces.csv'}, {out / 'bus.log'}")
+    return 0 if not res.fault else 1
+
+
+def kpis_of(res: SystemResult, gear_from: int, gear_to: int) -> dict:
+    tr = ShiftTrace(
+        t=res.t, accel=res.out("vehicle_accel"), driveshaft_torque=res.out("driveshaft_torque"),
+        engine_speed=res.out("engine_speed"), input_shaft_speed=res.out("input_shaft_speed"),
+        clutch_primary_speed=res.out("clutch_primary_speed"),
+        clutch_secondary_speed=res.out("clutch_secondary_speed"),
+        sync_slip=res.out("sync_slip"), engaged_gear=res.out("engaged_gear"),
+        energy_clutch=res.out("energy_clutch"), energy_sync=res.out("energy_sync"),
+        phase=res.phase, phase_names=PHASES, t_request=res.t_request)
+    k = shift_kpis(tr, gear_from=gear_from, gear_to=gear_to)
+    k["aborted"] = bool(res.fault)
+    if res.fault:
+        k["abort_reason"] = res.fault
+    return k
+
+
+def kpi_table(columns: dict[str, dict]) -> str:
+    names = list(columns)
+    w = max(14, *(len(n) for n in names)) + 2
+    lines = [f"{'KPI':34s}{'unit':>9s}" + "".join(f"{n:>{w}s}" for n in names)]
+    for key, label, scale, unit in KPI_ROWS:
+        row = f"{label:34s}{unit:>9s}"
+        for n in names:
+            v = columns[n].get(key, float("nan"))
+            row += f"{v * scale:>{w}.1f}" if isinstance(v, (int, float)) else f"{'-':>{w}s}"
+        lines.append(row)
+    phases = sorted({k for c in columns.values() for k in c if k.startswith("phase_")})
+    for key in phases:
+        row = f"{'  ' + key[6:-2] + ' phase':34s}{'ms':>9s}"
+        for n in names:
+            v = columns[n].get(key, float("nan"))
+            row += f"{v * 1e3:>{w}.1f}"
+        lines.append(row)
+    return "\n".join(lines)
+
+
+def write_outputs(out: Path, res: SystemResult, kpis: dict) -> None:
+    (out / "kpi.json").write_text(json.dumps(kpis, indent=2, default=float))
+    names = ["time[s]"] + [f"{s.name}[{s.unit}]" for s in S.OUTPUTS] + [
+        "tcu.phase[1]", "tcu.clutch_demand[1]", "ecu.throttle[1]", "ecu.retard[rad]",
+        "ecu.cut[1]", "ecu.emotor_demand[1]"]
+    data = np.column_stack([res.t, res.outputs, res.phase, res.clutch_demand, res.ecu])
+    with open(out / "traces.csv", "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(names)
+        w.writerows(data.tolist())
+    plot_shift(out / "shift.png", res, kpis)
+
+
+def plot_shift(path: Path, res: SystemResult, kpis: dict, title: str = "") -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = res.t
+    fig, ax = plt.subplots(5, 1, figsize=(10, 14), sharex=True)
+    for name, label in (("engine_speed", "engine"), ("clutch_primary_speed", "clutch primary"),
+                        ("clutch_secondary_speed", "clutch secondary")):
+        ax[0].plot(t, res.out(name) * RPM, lw=1, label=label)
+    ax[0].set_ylabel("speed, rpm")
+    ax[0].set_title("a) speeds", loc="left", fontsize=10)
+    ax[1].plot(t, res.out("engine_torque_mean"), lw=1, label="engine (cycle mean)")
+    ax[1].plot(t, res.out("clutch_torque"), lw=1, label="clutch")
+    ax[1].plot(t, res.out("emotor_torque"), lw=1, label="e-motor")
+    ax[1].set_ylabel("torque, N*m")
+    ax[1].set_title("b) torques", loc="left", fontsize=10)
+    ax[2].plot(t, 100 * res.ecu[:, 0], lw=1, label="throttle, %")
+    ax[2].plot(t, 100 * res.clutch_demand, lw=1, label="clutch demand, %")
+    ax[2].plot(t, np.degrees(res.ecu[:, 1]), lw=1, label="ignition retard, deg")
+    ax[2].plot(t, 100 * res.ecu[:, 3], lw=1, label="e-motor demand, %")
+    ax[2].set_title("c) demands", loc="left", fontsize=10)
+    for r in "abcd":
+        ax[3].plot(t, 1e3 * res.out(f"fork_{r}"), lw=1, label=f"fork {r.upper()}")
+    ax[3].set_ylabel("position, mm")
+    ax[3].set_title("d) shift fork positions", loc="left", fontsize=10)
+    ax[4].plot(t, res.out("vehicle_accel"), lw=1, label="acceleration, m/s^2")
+    ax[4].plot(t, res.out("driveshaft_torque") / 1000, lw=1, label="driveshaft torque, kN*m")
+    ax[4].set_title("e) what the driver feels", loc="left", fontsize=10)
+    ax[4].set_xlabel("time, s")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8, loc="upper right")
+        a.axvline(res.t_request, color="grey", lw=0.8, ls=":")
+    st = kpis.get("shift_time_s", float("nan"))
+    fig.suptitle(title or f"shift, shift time {st * 1e3:.0f} ms")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

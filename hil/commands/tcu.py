@@ -1,0 +1,41 @@
+"""``amt-hil tcu``: the reference TCU as its own CAN node, in real time."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from ecu_tcu.nodes import TcuNode
+from ecu_tcu.runner import run_realtime
+from ecu_tcu.strategies import STRATEGIES
+from ecu_tcu.tcu import Tcu
+from hil.commands.node_common import add_bus_options, open_node_bus
+from plant.params import load_params
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("tcu", help="run the reference TCU as a CAN node",
+                       description=__doc__)
+    add_bus_options(p)
+    p.add_argument("--strategy", choices=STRATEGIES, default="conventional")
+    p.add_argument("--no-auto", action="store_true", help="paddle shifts only")
+    p.add_argument("--history", default=None, help="write the shift history (JSON) here")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    bus, codec, e2e = open_node_bus(args)
+    tcu = Tcu(load_params(args.params), args.strategy, auto_shift=not args.no_auto)
+    node = TcuNode(bus, codec, e2e, tcu)
+    try:
+        n = run_realtime(node.step, args.duration)
+    finally:
+        bus.shutdown()
+    if args.history:
+        with open(args.history, "w", encoding="utf-8") as fh:
+            json.dump({"history": tcu.history, "fault": tcu.fault, "gear": tcu.gear}, fh)
+    print(f"tcu: {n} ticks, gear {tcu.gear}, fault {tcu.fault or '-'}, "
+          f"counters {dict(node.counts)}")
+    for t, what in tcu.history:
+        print(f"  {t:8.3f} s  {what}")
+    return 0

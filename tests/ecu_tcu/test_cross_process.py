@@ -1,0 +1,69 @@
+"""Plant server, ECU, TCU and driver as four processes on udp_multicast, in wall-clock
+time: a paddle upshift 1->2 completes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1",
+                                reason="wall-clock test: runs once, in the JIT pass")
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "hil.cli", *args]
+
+
+def test_four_processes_complete_an_upshift(tmp_path):
+    ch = f"239.75.{os.getpid() % 250}.{int(time.time()) % 250}"
+    bus = ["--interface", "udp_multicast", "--channel", ch]
+    log = tmp_path / "bus.log"
+    hist = tmp_path / "tcu.json"
+    procs = [subprocess.Popen(_cli("serve", *bus, "--gear", "1", "--speed", "30",
+                                   "--duration", "14", "--log", str(log)),
+                              cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              text=True)]
+    probe = can.Bus(interface="udp_multicast", channel=ch, fd=True)
+    try:
+        deadline = time.monotonic() + 60
+        while True:                       # wait until the plant talks
+            m = probe.recv(timeout=0.5)
+            if m is not None and m.arbitration_id == 0x180:
+                break
+            assert time.monotonic() < deadline, "plant server did not start"
+        procs.append(subprocess.Popen(_cli("ecu", *bus, "--duration", "10"), cwd=ROOT,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                      text=True))
+        procs.append(subprocess.Popen(_cli("tcu", *bus, "--duration", "9", "--no-auto",
+                                           "--history", str(hist)), cwd=ROOT,
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                      text=True))
+        time.sleep(3.0)                   # controllers up (imports, calibration maps)
+        procs.append(subprocess.Popen(_cli("driver", str(ROOT / "scenarios" /
+                                                         "driver_upshift.toml"), *bus,
+                                           "--duration", "5"), cwd=ROOT,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                      text=True))
+        for p in procs[1:]:
+            p.wait(timeout=120)
+        procs[0].wait(timeout=120)
+    finally:
+        probe.shutdown()
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    assert [p.returncode for p in procs] == [0, 0, 0, 0], [p.stderr.read() for p in procs]
+    h = json.loads(hist.read_text())
+    events = [what for _, what in h["history"]]
+    assert events[0] == "shift 1->2 (conventional)" and "done" in events, h
+    assert h["gear"] == 2 and not h["fault"]
+    gears = {m.data[20] & 0x0F for m in can.LogReader(str(log)) if m.arbitration_id == 0x280}
+    assert {1, 2} <= gears
