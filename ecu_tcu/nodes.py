@@ -22,6 +22,7 @@ from hil.e2e import E2EConfig, E2EReceiver, E2ESender, E2EStatus
 from plant.units import UNITS
 
 TIMEOUT_FACTOR = 3
+SENSOR_TIMEOUT = 0.05   # s: the TCU aborts a shift after 50 ms without sensor frames
 
 
 class ControllerNode:
@@ -61,11 +62,12 @@ class ControllerNode:
             self.values[mc.name] = _to_si(mc, mc.decode(data))
             self.last_rx[mc.name] = now
 
-    def fresh(self, name: str, now: float) -> bool:
-        """Received within TIMEOUT_FACTOR cycle times."""
+    def fresh(self, name: str, now: float, limit: float | None = None) -> bool:
+        """Received within `limit` s (default TIMEOUT_FACTOR cycle times)."""
         t = self.last_rx.get(name)
         cycle = (self.codec.by_name[name].message.cycle_time or 0) * 1e-3
-        return t is not None and now - t <= TIMEOUT_FACTOR * cycle + 1e-9
+        lim = TIMEOUT_FACTOR * cycle if limit is None else limit
+        return t is not None and now - t <= lim + 1e-9
 
     def get(self, name: str, signal: str, default: float = 0.0) -> float:
         return self.values.get(name, {}).get(signal, default)
@@ -172,7 +174,7 @@ class TcuNode(ControllerNode):
             engaged_gear=int(g("PLANT_Hydraulics", "EngagedGear")),
             engine_torque_estimate=g("ECU_TorqueEstimate", "EngineTorqueEstimate"),
             plant_faults=int(g("PLANT_Status", "PlantFaultFlags")),
-            sensors_ok=k < 5 or self.fresh("PLANT_Fast", now))
+            sensors_ok=k < 5 or self.fresh("PLANT_Fast", now, SENSOR_TIMEOUT))
         o = self.out = self.tcu.step(inp)
         frame = {"LineValveCurrent": o.line_valve, "ClutchPositionDemand": o.clutch_demand}
         frame.update(dict(zip(self.VALVES, o.valves)))

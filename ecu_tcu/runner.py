@@ -12,6 +12,10 @@ from collections.abc import Callable
 from hil.clock import RealTimeClock, freeze_gc
 
 
+NODE_SPIN = 50e-6   # s: a controller node needs less precision than the plant server,
+                    # and four spinning processes would starve a two-core machine
+
+
 def run_realtime(step: Callable[[int, float], None], duration: float | None,
                  period: float = 1e-3) -> int:
     """Call step(k, t) every period until stopped; returns the number of ticks run."""
@@ -22,7 +26,7 @@ def run_realtime(step: Callable[[int, float], None], duration: float | None,
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, handler)
-    clock = RealTimeClock(period)
+    clock = RealTimeClock(period, spin=NODE_SPIN)
     n_max = None if duration is None else round(duration / period)
     clock.start()
     freeze_gc()
