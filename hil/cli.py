@@ -7,6 +7,7 @@ import logging
 import sys
 
 from hil.commands import calibrate_sync as calibrate_sync_cmd
+from hil.commands import compare as compare_cmd
 from hil.commands import dbc_info as dbc_info_cmd
 from hil.commands import driver as driver_cmd
 from hil.commands import ecu as ecu_cmd
@@ -19,7 +20,8 @@ from hil.commands import vcan_setup as vcan_setup_cmd
 from hil.errors import HilError
 from plant.errors import PlantError
 
-COMMANDS = (engine_cmd, calibrate_sync_cmd, simulate_cmd, serve_cmd, shift_cmd, ecu_cmd,
+COMMANDS = (engine_cmd, calibrate_sync_cmd, simulate_cmd, serve_cmd, shift_cmd, compare_cmd,
+            ecu_cmd,
             tcu_cmd, driver_cmd, dbc_info_cmd, vcan_setup_cmd)
 
 
