@@ -12,8 +12,7 @@ import argparse
 import numpy as np
 
 from ecu_tcu.nodes import DriverNode
-from ecu_tcu.runner import run_realtime
-from hil.commands.node_common import add_bus_options, open_node_bus
+from hil.commands.node_common import add_bus_options, run_node
 from plant.errors import ParameterError
 from plant.params import parse_toml, read_text_file
 
@@ -66,11 +65,6 @@ def load_driver_scenario(path: str):
 
 def run(args: argparse.Namespace) -> int:
     inputs = load_driver_scenario(args.scenario)
-    bus, codec, e2e = open_node_bus(args)
-    node = DriverNode(bus, codec, e2e, inputs)
-    try:
-        n = run_realtime(node.step, args.duration)
-    finally:
-        bus.shutdown()
+    node, n = run_node(args, lambda bus, codec, e2e: DriverNode(bus, codec, e2e, inputs))
     print(f"driver: {n} ticks")
     return 0

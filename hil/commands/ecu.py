@@ -6,8 +6,7 @@ import argparse
 
 from ecu_tcu.ecu import Ecu
 from ecu_tcu.nodes import EcuNode
-from ecu_tcu.runner import run_realtime
-from hil.commands.node_common import add_bus_options, open_node_bus
+from hil.commands.node_common import add_bus_options, run_node
 from plant.params import load_params
 
 
@@ -19,11 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    bus, codec, e2e = open_node_bus(args)
-    node = EcuNode(bus, codec, e2e, Ecu(load_params(args.params)))
-    try:
-        n = run_realtime(node.step, args.duration)
-    finally:
-        bus.shutdown()
+    ecu = Ecu(load_params(args.params))
+    node, n = run_node(args, lambda bus, codec, e2e: EcuNode(bus, codec, e2e, ecu))
     print(f"ecu: {n} ticks, counters {dict(node.counts)}")
     return 0

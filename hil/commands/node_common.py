@@ -25,3 +25,17 @@ def open_node_bus(args: argparse.Namespace):
     e2e = load_e2e(default_e2e(), contract.codec.db)
     bus = open_bus(**bus_config(args.interface, args.channel, args.fd))
     return bus, contract.codec, e2e
+
+
+def run_node(args: argparse.Namespace, make_node):
+    """Open the bus, build the node with make_node(bus, codec, e2e), run it in real
+    time until stopped; the bus is always shut down. Returns (node, ticks)."""
+    from ecu_tcu.runner import run_realtime
+
+    bus, codec, e2e = open_node_bus(args)
+    try:
+        node = make_node(bus, codec, e2e)
+        ticks = run_realtime(node.step, args.duration)
+    finally:
+        bus.shutdown()
+    return node, ticks

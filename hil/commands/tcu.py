@@ -6,10 +6,9 @@ import argparse
 import json
 
 from ecu_tcu.nodes import TcuNode
-from ecu_tcu.runner import run_realtime
 from ecu_tcu.strategies import STRATEGIES
 from ecu_tcu.tcu import Tcu
-from hil.commands.node_common import add_bus_options, open_node_bus
+from hil.commands.node_common import add_bus_options, run_node
 from plant.params import load_params
 
 
@@ -24,13 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    bus, codec, e2e = open_node_bus(args)
     tcu = Tcu(load_params(args.params), args.strategy, auto_shift=not args.no_auto)
-    node = TcuNode(bus, codec, e2e, tcu)
-    try:
-        n = run_realtime(node.step, args.duration)
-    finally:
-        bus.shutdown()
+    node, n = run_node(args, lambda bus, codec, e2e: TcuNode(bus, codec, e2e, tcu))
     if args.history:
         with open(args.history, "w", encoding="utf-8") as fh:
             json.dump({"history": tcu.history, "fault": tcu.fault, "gear": tcu.gear}, fh)
