@@ -92,9 +92,15 @@ def test_senders(db):
         assert m.name.startswith(m.senders[0] + "_"), m.name
 
 
-def test_every_message_has_an_e2e_profile2_entry(db, e2e):
-    assert set(e2e) == {m.name for m in db.messages}
+def test_every_control_message_has_an_e2e_profile2_entry(db, e2e):
+    """TCU, ECU and DRIVER frames are protected (the contract); plant frames are not,
+    and keep bytes 0-1 free of signals."""
+    control = {m.name for m in db.messages if not m.name.startswith("PLANT_")}
+    assert set(e2e) == control
     for m in db.messages:
+        if m.name not in control:
+            assert min(s.start for s in m.signals) >= 16, m.name
+            continue
         entry = e2e[m.name]
         crc = m.get_signal_by_name(entry["crc_signal"])
         counter = m.get_signal_by_name(entry["counter_signal"])
