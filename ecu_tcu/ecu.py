@@ -135,10 +135,10 @@ from plant.emotor import emotor_available, emotor_step
 from plant.errors import ParameterError
 from plant.params import PlantParams, load_params
 from plant.tables import interp1_clamped, interp2_clamped
+from plant.units import RPM
 
 log = logging.getLogger(__name__)
 
-RPM = math.pi / 30.0          # rad/s per rpm
 W_MAX = 1200.0                # rad/s, range of the plant's speed outputs
 TORQUE_RANGE = (-500.0, 1500.0)   # N*m, DBC range of TorqueLimit / estimates
 SPEED_RING = 256              # samples of the instantaneous speed kept for the filter

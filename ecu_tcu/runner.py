@@ -11,7 +11,6 @@ from collections.abc import Callable
 
 from hil.clock import RealTimeClock, freeze_gc
 
-
 NODE_SPIN = 50e-6   # s: a controller node needs less precision than the plant server,
                     # and four spinning processes would starve a two-core machine
 

@@ -30,8 +30,8 @@ from hil.server import PlantServer
 from plant import signals as S
 from plant.params import PlantParams, load_params
 from plant.plant import OperatingPoint, Plant
+from plant.units import RPM
 
-RPM = math.pi / 30.0
 _channels = itertools.count()
 
 

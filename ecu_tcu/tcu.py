@@ -16,12 +16,25 @@ import math
 from dataclasses import dataclass, field
 
 from ecu_tcu.actuators import ClutchIn, RailPositioner
-from ecu_tcu.strategies import (ABORT, CLUTCH_IN, DRIVE, GEAR_OUT, INTERVENTION_NONE,
-                                INTERVENTION_SPEED, INTERVENTION_TORQUE, PHASES, SPEED_MATCH,
-                                SYNC, TORQUE_DOWN, ShiftCalibration, ShiftContext, sequence)
+from ecu_tcu.strategies import (
+    ABORT,
+    CLUTCH_IN,
+    DRIVE,
+    GEAR_OUT,
+    INTERVENTION_NONE,
+    INTERVENTION_SPEED,
+    INTERVENTION_TORQUE,
+    PHASES,
+    SPEED_MATCH,
+    SYNC,
+    TORQUE_DOWN,
+    ShiftCalibration,
+    ShiftContext,
+    sequence,
+)
 from plant.params import PlantParams, load_params
+from plant.units import RPM
 
-RPM = math.pi / 30.0
 RAIL_NAMES = ("a", "b", "c", "d")
 
 
