@@ -28,9 +28,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numba
 import numpy as np
 
+from plant.jit import inlined_kernel, kernel
 from plant.layout import Layout
 from plant.tables import interp1_clamped
 from plant.params import ClutchParams
@@ -72,7 +72,7 @@ def pack_clutch(c: ClutchParams) -> ClutchData:
     return ClutchData(p=p, clamp_x=c.clamp_force.x.copy(), clamp_y=c.clamp_force.y.copy())
 
 
-@numba.njit(cache=True)
+@kernel
 def actuator_step(pos: float, demand: float, p: np.ndarray, dt: float) -> float:
     """Actuator travel (0..1) after dt: first-order lag towards demand, rate-limited."""
     if not (demand == demand):
@@ -86,13 +86,13 @@ def actuator_step(pos: float, demand: float, p: np.ndarray, dt: float) -> float:
     return pos + step
 
 
-@numba.njit(cache=True)
+@kernel
 def clamp_force(pos: float, cd: ClutchData) -> float:
     """Clamp force on the pressure plate (N) from actuator travel: diaphragm curve."""
     return interp1_clamped(cd.clamp_x, cd.clamp_y, pos)
 
 
-@numba.njit(cache=True)
+@kernel
 def guide_radius(plate: int, p: np.ndarray) -> float:
     """Guide radius of sliding plate `plate` (0 = pressure plate, k = plate after face k-1).
 
@@ -102,7 +102,7 @@ def guide_radius(plate: int, p: np.ndarray) -> float:
     return p[CP_RGO] if plate % 2 == 0 else p[CP_RGI]
 
 
-@numba.njit(cache=True)
+@inlined_kernel
 def axial_forces(f_in: float, face_torque: np.ndarray, forces: np.ndarray,
                  p: np.ndarray) -> None:
     """Update the clamp force of each face in place (Karnopp guide friction, see module).
@@ -126,7 +126,7 @@ def axial_forces(f_in: float, face_torque: np.ndarray, forces: np.ndarray,
         upstream = forces[k]
 
 
-@numba.njit(cache=True)
+@kernel
 def capacities(forces: np.ndarray, p: np.ndarray) -> tuple[float, float, float]:
     """(sum of face forces N, static capacity N*m, dynamic capacity N*m)."""
     total = 0.0
@@ -135,7 +135,7 @@ def capacities(forces: np.ndarray, p: np.ndarray) -> tuple[float, float, float]:
     return total, p[CP_MUS] * p[CP_RM] * total, p[CP_MUD] * p[CP_RM] * total
 
 
-@numba.njit(cache=True)
+@inlined_kernel
 def split_torque(torque: float, forces: np.ndarray, total: float,
                  face_torque: np.ndarray, p: np.ndarray) -> None:
     """Distribute the clutch torque over the faces by their share of clamp force."""

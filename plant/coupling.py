@@ -6,10 +6,10 @@ component and back, as reaction, to the upstream one.
 
 from __future__ import annotations
 
-import numba
+from plant.jit import kernel
 
 
-@numba.njit(cache=True)
+@kernel
 def coupling_torque(twist: float, dw: float, k: float, d: float) -> float:
     """Torque of a rotary spring-damper, N*m: k*twist + d*dw (twist rad, dw rad/s)."""
     return k * twist + d * dw

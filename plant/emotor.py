@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from plant.jit import kernel
 from plant.layout import Layout
 from plant.params import EMotorParams
 
@@ -53,7 +53,7 @@ def reflected_inertia(m: EMotorParams) -> float:
     return m.gear_ratio ** 2 * m.inertia
 
 
-@numba.njit(cache=True)
+@kernel
 def emotor_available(omega: float, pe: np.ndarray, generating: bool) -> float:
     """Available crank torque magnitude, N*m: min(T_max, P_max/omega), 0 above w_max.
 
@@ -70,7 +70,7 @@ def emotor_available(omega: float, pe: np.ndarray, generating: bool) -> float:
     return t_lim
 
 
-@numba.njit(cache=True)
+@kernel
 def emotor_step(torque: float, demand: float, omega: float, pe: np.ndarray,
                 dt: float) -> float:
     """Advance the motor torque (N*m at the crank) by dt through its PT1.
@@ -78,8 +78,21 @@ def emotor_step(torque: float, demand: float, omega: float, pe: np.ndarray,
     demand: fraction of available torque in [-1, 1] (clipped; NaN counts as 0).
     Exact PT1 discretisation y += (u - y)(1 - exp(-dt/tau)).
     """
+    return emotor_advance(torque, demand, omega, pe, emotor_lag(pe, dt))
+
+
+@kernel
+def emotor_lag(pe: np.ndarray, dt: float) -> float:
+    """PT1 factor 1 - exp(-dt/tau) of the motor's torque response for step dt."""
+    return 1.0 - math.exp(-dt / pe[EP_TAU])
+
+
+@kernel
+def emotor_advance(torque: float, demand: float, omega: float, pe: np.ndarray,
+                   lag: float) -> float:
+    """:func:`emotor_step` with its PT1 factor ``lag`` = :func:`emotor_lag` (dt) given."""
     if not (demand == demand):  # NaN
         demand = 0.0
     d = min(1.0, max(-1.0, demand))
     target = d * emotor_available(omega, pe, d < 0.0)
-    return torque + (target - torque) * (1.0 - math.exp(-dt / pe[EP_TAU]))
+    return torque + (target - torque) * lag

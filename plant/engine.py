@@ -23,7 +23,8 @@ within one combustion. The crank is a lumped inertia plus the exact
 angle-dependent inertia of the oscillating masses (Lagrange), with Karnopp
 sticking at standstill; it never turns backwards.
 
-All kernels are ``numba.njit`` on flat arrays indexed by the layouts below.
+All kernels are ``numba.njit`` (:data:`plant.jit.kernel`) on flat arrays indexed by the
+layouts below.
 """
 
 from __future__ import annotations
@@ -34,9 +35,10 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from plant.emotor import emotor_step, pack_emotor, reflected_inertia
+from plant.emotor import emotor_advance, emotor_lag, pack_emotor, reflected_inertia
+from plant.jit import inlined_kernel, kernel
 from plant.layout import Layout
-from plant.tables import interp1_clamped, interp2_clamped
+from plant.tables import bracket, interp1_clamped, interp2_clamped, lookup1, lookup2
 from plant.params import EngineParams, PlantParams, firing_tdc_angles
 
 FOUR_PI = 4.0 * math.pi
@@ -257,19 +259,38 @@ def pack_engine(params: PlantParams) -> EngineData:
 # ---------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@kernel
 def pt1(y: float, u: float, tau: float, dt: float) -> float:
     """First-order lag tau*dy/dt + y = u, exact for u constant over dt."""
-    return y + (u - y) * (1.0 - math.exp(-dt / tau))
+    return pt1_advance(y, u, pt1_factor(tau, dt))
 
 
-@numba.njit(cache=True)
+@kernel
+def pt1_factor(tau: float, dt: float) -> float:
+    """1 - exp(-dt/tau): the exact PT1 step factor; constant for a fixed tau and dt."""
+    return 1.0 - math.exp(-dt / tau)
+
+
+@kernel
+def pt1_advance(y: float, u: float, k: float) -> float:
+    """One PT1 step with the precomputed factor k = :func:`pt1_factor` (tau, dt)."""
+    return y + (u - y) * k
+
+
+@kernel
+def step_factors(p: np.ndarray, pe: np.ndarray, dt: float) -> tuple[float, float]:
+    """PT1 factors of the engine's fixed time constants for substep dt: (throttle
+    actuator, e-motor). A caller running many substeps of one dt computes them once."""
+    return pt1_factor(p[P_TAUTH], dt), emotor_lag(pe, dt)
+
+
+@kernel
 def slider_crank(phi: float, r: float, lam: float) -> tuple[float, float, float]:
     """Exact slider-crank kinematics at crank angle phi; see :func:`slider_crank_sc`."""
     return slider_crank_sc(math.sin(phi), math.cos(phi), r, lam)
 
 
-@numba.njit(cache=True)
+@kernel
 def slider_crank_sc(sn: float, cs: float, r: float, lam: float) -> tuple[float, float, float]:
     """Exact slider-crank kinematics: s, ds/dphi, d2s/dphi2 (m, m/rad, m/rad^2).
 
@@ -289,7 +310,7 @@ def slider_crank_sc(sn: float, cs: float, r: float, lam: float) -> tuple[float, 
     return s, ds, dds
 
 
-@numba.njit(cache=True)
+@kernel
 def cylinder_pressure(phi: float, s: float, p0: float, p: np.ndarray) -> float:
     """Motoring cylinder pressure, Pa (eqs. 34, 35).
 
@@ -302,7 +323,7 @@ def cylinder_pressure(phi: float, s: float, p0: float, p: np.ndarray) -> float:
     return p0 * ((p[P_VC] + p[P_VS]) / v) ** p[P_POLY]
 
 
-@numba.njit(cache=True)
+@kernel
 def pulse_integral(b: float) -> float:
     """Integral of phi'^2 exp(-b phi') over the combustion window 0..pi (rad^3).
 
@@ -313,7 +334,7 @@ def pulse_integral(b: float) -> float:
     return 2.0 / b ** 3 * (1.0 - math.exp(-x) * (1.0 + x + 0.5 * x * x))
 
 
-@numba.njit(cache=True)
+@kernel
 def combustion_torque(phi: float, a: float, b: float) -> float:
     """Combustion torque pulse a phi'^2 exp(-b phi'), phi' = phi - 360 deg (eqs. 37, 38)."""
     if phi <= 2.0 * math.pi or phi >= 3.0 * math.pi:
@@ -322,7 +343,7 @@ def combustion_torque(phi: float, a: float, b: float) -> float:
     return a * x * x * math.exp(-b * x)
 
 
-@numba.njit(cache=True)
+@kernel
 def friction_torque(m_ind: float, omega: float, fl_eff: float, p: np.ndarray) -> float:
     """Mean friction torque, N*m (eqs. 45-48).
 
@@ -339,7 +360,7 @@ def friction_torque(m_ind: float, omega: float, fl_eff: float, p: np.ndarray) ->
     return (m_r0 + k * m_ind) / (1.0 + k)
 
 
-@numba.njit(cache=True)
+@kernel
 def turbo_time_constant(omega_avg: float, load: float, wastegate: float,
                         eturbo: float, p: np.ndarray) -> float:
     """Turbo PT1 time constant, s (eq. 53, thesis 5.2.2).
@@ -355,14 +376,14 @@ def turbo_time_constant(omega_avg: float, load: float, wastegate: float,
     return (1.0 - eturbo) * tau + eturbo * min(tau, p[P_TAUTCE])
 
 
-@numba.njit(cache=True)
+@kernel
 def filling_time_constant(omega_avg: float, load: float, p: np.ndarray) -> float:
     """Intake filling PT1 time constant, s: 4 pi V_m/(eta_v V_d omega), slower at low load."""
     tau = p[P_KFILL] / max(omega_avg, 1.0) * (1.0 + p[P_FILLLOAD] * (1.0 - load))
     return min(tau, p[P_TAUFILLMAX])
 
 
-@numba.njit(cache=True)
+@kernel
 def _clip01(x: float) -> float:
     if not (x == x):  # NaN never reaches the physics
         return 0.0
@@ -374,7 +395,7 @@ def _clip01(x: float) -> float:
 # ---------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@kernel
 def averaged_speed(x: np.ndarray) -> float:
     """Mean speed over the last 720 deg of crank rotation, rad/s.
 
@@ -392,7 +413,7 @@ def averaged_speed(x: np.ndarray) -> float:
     return FOUR_PI / span
 
 
-@numba.njit(cache=True)
+@kernel
 def _record_crossings(x: np.ndarray, th_old: float, th_new: float, t_old: float,
                       dt: float) -> None:
     """Record the times theta crossed 6 deg bin boundaries in (th_old, th_new]."""
@@ -407,7 +428,7 @@ def _record_crossings(x: np.ndarray, th_old: float, th_new: float, t_old: float,
     x[S_AVGBIN] = k
 
 
-@numba.njit(cache=True)
+@kernel
 def advance_crank_clock(x: np.ndarray, theta_new: float, dt: float) -> None:
     """Move crank angle and engine clock on by one substep (theta_new unwrapped).
 
@@ -427,20 +448,20 @@ def advance_crank_clock(x: np.ndarray, theta_new: float, dt: float) -> None:
 # ---------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@kernel
 def _crossed(phi_old: float, dphi: float, mark: float) -> bool:
     """True if phase phi_old -> phi_old + dphi passed `mark` (mod 4 pi)."""
     return (phi_old < mark <= phi_old + dphi) or (phi_old < mark + FOUR_PI <= phi_old + dphi)
 
 
-@numba.njit(cache=True)
+@kernel
 def _intake_pressure(x: np.ndarray, load_na: float, p: np.ndarray) -> float:
     """Start-of-compression pressure, Pa: manifold pressure from NA load plus boost."""
     boost = p[P_PBOOST] * min(1.0, max(0.0, x[S_MTC] / p[P_TCPEAK]))
     return p[P_PMAN0] + (p[P_PMAN1] - p[P_PMAN0]) * load_na + boost
 
 
-@numba.njit(cache=True)
+@kernel
 def _fire(x: np.ndarray, i: int, u: np.ndarray, omega: float, omega_avg: float,
           p: np.ndarray, tb: EngineTables) -> None:
     """Decide cylinder i's combustion at its firing TDC and latch the pulse shape."""
@@ -478,7 +499,7 @@ def _fire(x: np.ndarray, i: int, u: np.ndarray, omega: float, omega_avg: float,
 # ---------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@kernel
 def engine_substep(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
                    tb: EngineTables, dt: float, fixed_speed: bool,
                    out: np.ndarray) -> None:
@@ -489,17 +510,29 @@ def engine_substep(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
     takes); otherwise J(theta) domega/dt = M_eng + M_em - M_load (Lagrange, with the
     angle-dependent oscillating inertia m s'^2).
     """
+    k_throttle, k_em = step_factors(p, pe, dt)
+    engine_advance(x, u, p, pe, tb, dt, k_throttle, k_em, fixed_speed, out)
+
+
+@inlined_kernel
+def engine_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
+                   tb: EngineTables, dt: float, k_throttle: float, k_em: float,
+                   fixed_speed: bool, out: np.ndarray) -> None:
+    """:func:`engine_substep` with the PT1 factors of :func:`step_factors` (dt) given."""
     n = int(p[P_NCYL])
     theta = x[S_THETA]
     omega = x[S_OMEGA]
     omega_avg = averaged_speed(x)
 
     # --- air path: throttle PT1 -> maps -> filling PT1 / turbo PT1 -------------
-    x[S_THROTTLE] = pt1(x[S_THROTTLE], _clip01(u[U_THROTTLE]), p[P_TAUTH], dt)
+    x[S_THROTTLE] = pt1_advance(x[S_THROTTLE], _clip01(u[U_THROTTLE]), k_throttle)
     thr = x[S_THROTTLE]
-    m_na_map = interp2_clamped(tb.map_w, tb.map_th, tb.map_na, omega_avg, thr)
-    m_tc_map = interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, omega_avg, thr)
-    fl_na = interp1_clamped(tb.map_w, tb.fl_na_ind, omega_avg)
+    # every map and full-load curve is over map_w: one bracket search for all
+    iw, fw = bracket(tb.map_w, omega_avg)
+    jt, ft = bracket(tb.map_th, thr)
+    m_na_map = lookup2(tb.map_na, iw, fw, jt, ft)
+    m_tc_map = lookup2(tb.map_tc, iw, fw, jt, ft)
+    fl_na = lookup1(tb.fl_na_ind, iw, fw)
     wastegate = _clip01(u[U_WG])
     eturbo = _clip01(u[U_ETURBO])
     load_na = min(1.0, max(0.0, x[S_MNA] / fl_na))
@@ -511,7 +544,7 @@ def engine_substep(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
         # as fast as an open wastegate when the throttle closes
         tau_tc = min(tau_tc, p[P_TAUTCWG])
     x[S_MTC] = pt1(x[S_MTC], m_tc_target, tau_tc, dt)
-    x[S_MEM] = emotor_step(x[S_MEM], u[U_EM], omega, pe, dt)
+    x[S_MEM] = emotor_advance(x[S_MEM], u[U_EM], omega, pe, k_em)
 
     # --- cylinder-resolved torques at the current crank angle ------------------
     r, lam, m_osc = p[P_R], p[P_LAM], p[P_MOSC]
@@ -542,7 +575,7 @@ def engine_substep(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
         m_comb += tcb
         m_ind += x[S_CMEAN + i]
         j_osc += m_osc * ds * ds
-    fl_eff = interp1_clamped(tb.map_w, tb.fl_eff, omega_avg)
+    fl_eff = lookup1(tb.fl_eff, iw, fw)
     m_fric = friction_torque(m_ind, omega_avg, fl_eff, p)
     m_eng = m_comb + m_gas - m_mass                     # eq. 51 before friction
 
@@ -592,13 +625,14 @@ def engine_substep(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
     out[O_PINT] = _intake_pressure(x, load_na, p)
 
 
-@numba.njit(cache=True)
+@kernel
 def engine_run(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
                tb: EngineTables, dt: float, n_sub: int, fixed_speed: bool,
                out: np.ndarray) -> None:
     """Run n_sub substeps of dt with constant inputs (out holds the last substep)."""
+    k_throttle, k_em = step_factors(p, pe, dt)
     for _ in range(n_sub):
-        engine_substep(x, u, p, pe, tb, dt, fixed_speed, out)
+        engine_advance(x, u, p, pe, tb, dt, k_throttle, k_em, fixed_speed, out)
 
 
 # ---------------------------------------------------------------------------
@@ -653,7 +687,8 @@ def engine_record(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
                   hist: np.ndarray) -> None:
     """Run hist.shape[0] * every substeps; store the outputs of every `every`-th in hist."""
     out = np.zeros(hist.shape[1])
+    k_throttle, k_em = step_factors(p, pe, dt)
     for k in range(hist.shape[0]):
         for _ in range(every):
-            engine_substep(x, u, p, pe, tb, dt, fixed_speed, out)
+            engine_advance(x, u, p, pe, tb, dt, k_throttle, k_em, fixed_speed, out)
         hist[k, :] = out

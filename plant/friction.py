@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import math
 
-import numba
+from plant.jit import kernel
 
 
-@numba.njit(cache=True)
+@kernel
 def stick_torque(t_a: float, j_a: float, t_b: float, j_b: float, r: float) -> float:
     """Coupling torque on B (reaction -T/r on A) that keeps w_a/r - w_b constant.
 
@@ -29,7 +29,7 @@ def stick_torque(t_a: float, j_a: float, t_b: float, j_b: float, r: float) -> fl
     return (t_a / (r * j_a) - t_b / j_b) / (1.0 / (r * r * j_a) + 1.0 / j_b)
 
 
-@numba.njit(cache=True)
+@kernel
 def karnopp(slip: float, t_stick: float, t_static: float, t_dynamic: float,
             band: float) -> tuple[float, bool]:
     """Karnopp friction torque (eq. 25) and whether the coupling sticks.
@@ -45,7 +45,7 @@ def karnopp(slip: float, t_stick: float, t_static: float, t_dynamic: float,
     return math.copysign(t_dynamic, slip), False
 
 
-@numba.njit(cache=True)
+@kernel
 def lock_speeds(w_a: float, j_a: float, w_b: float, j_b: float,
                 r: float) -> tuple[float, float, float]:
     """Project (w_a, w_b) onto w_a = r w_b conserving r j_a w_a + j_b w_b.
@@ -59,7 +59,7 @@ def lock_speeds(w_a: float, j_a: float, w_b: float, j_b: float,
     return w_a_new, w_b_new, max(0.0, e_before - e_after)
 
 
-@numba.njit(cache=True)
+@kernel
 def ground_friction(v: float, f_other: float, f_static: float, f_dynamic: float,
                     band: float) -> tuple[float, bool]:
     """Karnopp friction force of a body against ground (fork rail, brake, tyre roll).

@@ -22,7 +22,6 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-import numba
 import numpy as np
 
 from plant import engine as E
@@ -32,20 +31,24 @@ from plant.clutch import (CP_BAND, CP_JP, CP_JS, ClutchData, actuator_step, axia
 from plant.coupling import coupling_torque
 from plant.errors import ParameterError, PlantStateError
 from plant.friction import ground_friction, karnopp, lock_speeds, stick_torque
+from plant.jit import inlined_kernel, kernel
 from plant.layout import Layout
-from plant.tables import interp1_clamped
 from plant.params import PlantParams, load_params
-from plant.transmission import (N_RAILS, TP_AREA, TP_TAUV, TP_CDRAG, TP_FD, TP_FS, TP_IFD, TP_JIN,
+from plant.transmission import (N_RAILS, TP_AREA, TP_TAUV, TP_CDRAG, TP_FD, TP_FDET, TP_FS, TP_IFD,
+                                TP_JIN,
                                 TP_JOUT, TP_MUDOG, TP_RDOG, TP_SBAND, TP_SRATIO, TP_XDOG,
                                 TP_XEND, TP_XFREE, TS_ENGAGED, TS_IDX, TS_LOWP, TS_OWNER,
                                 TS_CM, TS_CP, TS_PLINE, TS_PM, TS_PP, TS_SSLIP, TS_STORQUE, TS_TDOG,
                                 TS_V, TS_X, TRANS_STATE, TransmissionData, chamber_step,
-                                cone_axial_force, detent_force, line_pressure_step,
-                                pack_transmission, sleeve_step, stop_force,
-                                transmission_initialize, valve_command, valve_flow)
+                                cone_axial_force, detent_force, line_pressure_advance,
+                                line_setpoint, pack_transmission, sleeve_held, sleeve_step,
+                                stop_force,
+                                transmission_initialize, valve_command_advance, valve_flow,
+                                valve_pressure)
 from plant.vehicle import (VP_AERO, VP_BFRONT, VP_BMAX, VP_DDS, VP_JW, VP_KDS, VP_MEQ,
                            VP_RW, V_STICK, W_STICK, VehicleData, pack_vehicle,
-                           rear_wheel_load, road_forces, slip_step, tyre_force)
+                           rear_wheel_load, road_forces, slip_advance, slip_decay,
+                           tyre_force)
 
 N_FACES = S.N_FACES_MAX
 CLASH_SLIP = 20.0         # rad/s at the idler (~190 rpm): above, back-tapered dog teeth ratchet (clash)
@@ -96,10 +99,19 @@ I_THROTTLE, I_RETARD, I_CUT, I_EM, I_ETURBO, I_WG = (IL.throttle, IL.ignition_re
                                                       IL.eturbo_assist, IL.wastegate)
 I_CLUTCH, I_LINE, I_VALVE0, I_BRAKE, I_GRADE = (IL.clutch_demand, IL.line_valve,
                                                 IL.valve_a_minus, IL.brake, IL.grade)
-SCRATCH = Layout("plant_scratch", (("eu", E.ENGINE_INPUTS.size),
-                                   ("eo", E.ENGINE_OUTPUTS.size), ("f_axial", N_RAILS)))
+SCRATCH = Layout("plant_scratch", (
+    ("eu", E.ENGINE_INPUTS.size),
+    ("eo", E.ENGINE_OUTPUTS.size),
+    ("f_axial", N_RAILS),
+    # constant over a tick (inputs and dt are), set once per tick by _tick_constants:
+    ("k_throttle", 1), ("k_em", 1), ("k_valve", 1),   # PT1 factors 1 - exp(-dt/tau)
+    ("p_set", 1),                                      # Pa, line pressure setpoint
+    ("p_valve", 2 * N_RAILS),                          # Pa, valve characteristic at its current
+))
 SC_EU, SC_EO, SC_FAX = SCRATCH.eu, SCRATCH.eo, SCRATCH.f_axial
 SC_EU_END, SC_EO_END = SC_EU + E.ENGINE_INPUTS.size, SC_EO + E.ENGINE_OUTPUTS.size
+SC_KTH, SC_KEM, SC_KVALVE, SC_PSET, SC_PVALVE = (SCRATCH.k_throttle, SCRATCH.k_em,
+                                                SCRATCH.k_valve, SCRATCH.p_set, SCRATCH.p_valve)
 OL = S.OUTPUT_LAYOUT
 Y_CLAMP_FORCE_1 = OL.clamp_force_1
 Y_CLUTCH_CLAMP_FORCE = OL.clutch_clamp_force
@@ -170,7 +182,7 @@ def pack_plant(params: PlantParams) -> PlantData:
 # ---------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@kernel
 def _sanitize(u: np.ndarray, pd: PlantData) -> None:
     """Clip inputs to their registry range; NaN/inf become the default."""
     for i in range(u.shape[0]):
@@ -181,7 +193,7 @@ def _sanitize(u: np.ndarray, pd: PlantData) -> None:
             u[i] = min(pd.u_hi[i], max(pd.u_lo[i], v))
 
 
-@numba.njit(cache=True)
+@kernel
 def _engine_inputs(u: np.ndarray, eu: np.ndarray, load: float) -> None:
     eu[E.U_THROTTLE] = u[I_THROTTLE]
     eu[E.U_RETARD] = u[I_RETARD]
@@ -192,7 +204,22 @@ def _engine_inputs(u: np.ndarray, eu: np.ndarray, load: float) -> None:
     eu[E.U_LOAD] = load
 
 
-@numba.njit(cache=True)
+@kernel
+def _tick_constants(u: np.ndarray, sc: np.ndarray, pd: PlantData, dt: float) -> None:
+    """Everything that only depends on the (sanitized) inputs and dt, which are constant
+    over a tick: the engine's inputs but its load, the PT1 factors of fixed time
+    constants, the line setpoint and each valve's characteristic at its current.
+    The substeps then use exactly the values they used to compute each time."""
+    _engine_inputs(u, sc[SC_EU:SC_EU_END], 0.0)
+    sc[SC_KTH], sc[SC_KEM] = E.step_factors(pd.engine.p, pd.engine.pe, dt)
+    td = pd.trans
+    sc[SC_KVALVE] = 1.0 - math.exp(-dt / td.p[TP_TAUV])
+    sc[SC_PSET] = line_setpoint(u[I_LINE], td)
+    for k in range(2 * N_RAILS):
+        sc[SC_PVALVE + k] = valve_pressure(u[I_VALVE0 + k], td)
+
+
+@inlined_kernel
 def _clutch_step(xd: np.ndarray, u: np.ndarray, t1: float, t2: float,
                  cd: ClutchData, dt: float) -> None:
     """Actuator, axial chain, Karnopp torque and the two clutch inertias."""
@@ -223,32 +250,48 @@ def _clutch_step(xd: np.ndarray, u: np.ndarray, t1: float, t2: float,
     split_torque(tc, forces, total, face_t, p)
 
 
-@numba.njit(cache=True)
-def _hydraulics_step(xt: np.ndarray, u: np.ndarray, td: TransmissionData, dt: float) -> None:
-    """Chamber pressures of all rails, then the line pressure they draw from."""
-    p = td.p
+@kernel
+def _chambers_idle(xt: np.ndarray, sc: np.ndarray, r: int, p_line: float) -> bool:
+    """True if rail r's hydraulics are at rest: both valves asking for 0 Pa, commands
+    and chamber pressures 0, piston still, line not negative. Then every term of its
+    update below is exactly 0 and the update can be skipped (no flow, nothing drawn)."""
+    return (sc[SC_PVALVE + 2 * r] == 0.0 and sc[SC_PVALVE + 2 * r + 1] == 0.0
+            and xt[TS_CM + r] == 0.0 and xt[TS_CP + r] == 0.0 and xt[TS_PM + r] == 0.0
+            and xt[TS_PP + r] == 0.0 and xt[TS_V + r] == 0.0 and p_line >= 0.0)
+
+
+@inlined_kernel
+def _hydraulics_step(xt: np.ndarray, sc: np.ndarray, p: np.ndarray, dt: float) -> None:
+    """Chamber pressures of all rails, then the line pressure they draw from.
+
+    sc: scratch with this tick's constants (valve characteristics, line setpoint,
+    valve PT1 factor; see :func:`_tick_constants`). p: TRANS_PARAMS.
+    """
     p_line = xt[TS_PLINE]
     area = p[TP_AREA]
     q_use = 0.0
-    lag = 1.0 - math.exp(-dt / p[TP_TAUV])
+    lag = sc[SC_KVALVE]
     for r in range(N_RAILS):
         v = xt[TS_V + r]
-        xt[TS_CM + r] = valve_command(xt[TS_CM + r], u[I_VALVE0 + 2 * r], p_line, td, lag)
-        xt[TS_CP + r] = valve_command(xt[TS_CP + r], u[I_VALVE0 + 2 * r + 1], p_line, td, lag)
+        if _chambers_idle(xt, sc, r, p_line):
+            continue
+        xt[TS_CM + r] = valve_command_advance(xt[TS_CM + r], sc[SC_PVALVE + 2 * r], p_line, lag)
+        xt[TS_CP + r] = valve_command_advance(xt[TS_CP + r], sc[SC_PVALVE + 2 * r + 1], p_line,
+                                              lag)
         q_m = valve_flow(xt[TS_PM + r], xt[TS_CM + r], p)
         q_p = valve_flow(xt[TS_PP + r], xt[TS_CP + r], p)
         xt[TS_PM + r] = chamber_step(xt[TS_PM + r], q_m, -area * v, p, dt)
         xt[TS_PP + r] = chamber_step(xt[TS_PP + r], q_p, area * v, p, dt)
         q_use += max(0.0, q_m) + max(0.0, q_p)
-    xt[TS_PLINE] = line_pressure_step(p_line, u[I_LINE], q_use, p, td, dt)
-    p_set = interp1_clamped(td.line_x, td.line_y, u[I_LINE])
+    p_set = sc[SC_PSET]
+    xt[TS_PLINE] = line_pressure_advance(p_line, p_set, q_use, p, dt)
     if p_set > 0.0 and xt[TS_PLINE] < 0.5 * p_set:
         xt[TS_LOWP] += dt
     else:
         xt[TS_LOWP] = 0.0
 
 
-@numba.njit(cache=True)
+@kernel
 def _contact_gear(xt: np.ndarray, r: int, td: TransmissionData) -> int:
     """Gear (0-based) on the side of neutral rail r's sleeve is on, or -1."""
     x = xt[TS_X + r]
@@ -257,7 +300,7 @@ def _contact_gear(xt: np.ndarray, r: int, td: TransmissionData) -> int:
     return int(td.gear_of[2 * r + (1 if x > 0.0 else 0)])
 
 
-@numba.njit(cache=True)
+@inlined_kernel
 def _gearbox_step(xd: np.ndarray, xt: np.ndarray, t2: float, t_ds: float,
                   f_axial: np.ndarray, td: TransmissionData, dt: float) -> None:
     """Input and output side with the engaged dog teeth or the cone in contact."""
@@ -315,7 +358,7 @@ def _gearbox_step(xd: np.ndarray, xt: np.ndarray, t2: float, t_ds: float,
     xd[X_EDRAG] += t_drag * w_in * dt
 
 
-@numba.njit(cache=True)
+@inlined_kernel
 def _rails_step(xd: np.ndarray, xt: np.ndarray, f_axial: np.ndarray,
                 td: TransmissionData, dt: float) -> None:
     """Sleeve dynamics, interlock, ring indexing and dog engagement of every rail."""
@@ -326,18 +369,27 @@ def _rails_step(xd: np.ndarray, xt: np.ndarray, f_axial: np.ndarray,
     for r in range(N_RAILS):
         x, v = xt[TS_X + r], xt[TS_V + r]
         side = 1.0 if x >= 0.0 else -1.0
-        f = area * (xt[TS_PP + r] - xt[TS_PM + r]) + detent_force(x, p) \
-            + stop_force(x, v, p[TP_XEND], p) - side * f_axial[r]
-        if owner >= 0 and owner != r:
-            f += stop_force(x, v, p[TP_XFREE], p)       # interlock pin
-            if abs(x) > p[TP_XFREE] + 5e-5:
-                xd[X_FAULTS] = float(int(xd[X_FAULTS]) | S.FAULT_INTERLOCK)
+        pinned = owner >= 0 and owner != r
+        f_p = area * (xt[TS_PP + r] - xt[TS_PM + r])
+        f_end = stop_force(x, v, p[TP_XEND], p)
+        f_cone = side * f_axial[r]
+        f_pin = stop_force(x, v, p[TP_XFREE], p) if pinned else 0.0     # interlock pin
+        if pinned and abs(x) > p[TP_XFREE] + 5e-5:
+            xd[X_FAULTS] = float(int(xd[X_FAULTS]) | S.FAULT_INTERLOCK)
         f_s, f_d = p[TP_FS], p[TP_FD]
         if engaged >= 0 and int(td.rail[engaged]) == r:
             lock = p[TP_MUDOG] * abs(xt[TS_TDOG]) / p[TP_RDOG]
             f_s += lock
             f_d += lock
-        xt[TS_X + r], xt[TS_V + r] = sleeve_step(x, v, f, f_s, f_d, p, dt)
+        if sleeve_held(v, abs(f_p) + p[TP_FDET] + abs(f_end) + abs(f_cone) + abs(f_pin), f_s):
+            # at rest and held by rail friction whatever the detent (|F| <= f_detent)
+            # adds: sleeve_step's stuck branch, without evaluating the detent's sine
+            xt[TS_V + r] = 0.0
+        else:
+            f = f_p + detent_force(x, p) + f_end - f_cone
+            if pinned:
+                f += f_pin
+            xt[TS_X + r], xt[TS_V + r] = sleeve_step(x, v, f, f_s, f_d, p, dt)
         x = xt[TS_X + r]
         # ownership of the interlock: first rail out of neutral
         if owner < 0 and abs(x) > p[TP_XFREE]:
@@ -350,7 +402,7 @@ def _rails_step(xd: np.ndarray, xt: np.ndarray, f_axial: np.ndarray,
     _engagement(xd, xt, td)
 
 
-@numba.njit(cache=True)
+@inlined_kernel
 def _engagement(xd: np.ndarray, xt: np.ndarray, td: TransmissionData) -> None:
     """Ring indexing at synchronism, dog engagement and disengagement by position."""
     p = td.p
@@ -377,7 +429,7 @@ def _engagement(xd: np.ndarray, xt: np.ndarray, td: TransmissionData) -> None:
         xt[TS_ENGAGED] = 0.0
 
 
-@numba.njit(cache=True)
+@inlined_kernel
 def _axial_forces_on_cones(xt: np.ndarray, td: TransmissionData, out: np.ndarray) -> None:
     p = td.p
     for r in range(N_RAILS):
@@ -386,7 +438,28 @@ def _axial_forces_on_cones(xt: np.ndarray, td: TransmissionData, out: np.ndarray
         out[r] = cone_axial_force(abs(x), side * v, xt[TS_IDX + r] > 0.5, p)
 
 
-@numba.njit(cache=True)
+@inlined_kernel
+def _rear_wheel(w: float, kappa: float, v: float, fz: float, t_ds: float, t_brake: float,
+                decay: float, p: np.ndarray,
+                dt: float) -> tuple[float, float, float, float, float]:
+    """One rear wheel over dt: tyre slip and force, brake (Karnopp against ground), speed.
+
+    decay: :func:`plant.vehicle.slip_decay` (v, dt). Returns (kappa, tyre force N,
+    wheel speed rad/s, brake energy J, tyre slip energy J).
+    """
+    kappa = slip_advance(kappa, w * p[VP_RW] - v, v, p, decay)
+    f_x = tyre_force(kappa, fz, p)
+    t_other = t_ds - f_x * p[VP_RW]
+    fr, stuck = ground_friction(w, t_other, t_brake, t_brake, W_STICK)
+    w_new = 0.0 if stuck else w + dt * (t_other + fr) / p[VP_JW]
+    if not stuck and w != 0.0 and w * w_new < 0.0 and abs(t_other) <= t_brake:
+        w_new = 0.0
+    e_brake = abs(fr) * abs(0.5 * (w + w_new)) * dt
+    e_tyre = f_x * (0.5 * (w + w_new) * p[VP_RW] - v) * dt
+    return kappa, f_x, w_new, e_brake, e_tyre
+
+
+@inlined_kernel
 def _wheels_and_body(xd: np.ndarray, u: np.ndarray, t_ds: float, vd: VehicleData,
                      dt: float) -> None:
     p = vd.p
@@ -394,22 +467,22 @@ def _wheels_and_body(xd: np.ndarray, u: np.ndarray, t_ds: float, vd: VehicleData
     grade = u[I_GRADE]
     fz = rear_wheel_load(xd[X_AX], grade, p)
     t_brake = u[I_BRAKE] * p[VP_BMAX] * (1.0 - p[VP_BFRONT]) * 0.5
-    f_x_total = 0.0
-    for k in range(2):
-        iw = X_WL + k
-        ik = X_KL + k
-        w = xd[iw]
-        xd[ik] = slip_step(xd[ik], w * p[VP_RW] - v, v, p, dt)
-        f_x = tyre_force(xd[ik], fz, p)
-        f_x_total += f_x
-        t_other = t_ds - f_x * p[VP_RW]
-        fr, stuck = ground_friction(w, t_other, t_brake, t_brake, W_STICK)
-        w_new = 0.0 if stuck else w + dt * (t_other + fr) / p[VP_JW]
-        if not stuck and w != 0.0 and w * w_new < 0.0 and abs(t_other) <= t_brake:
-            w_new = 0.0
-        xd[X_EBRAKE] += abs(fr) * abs(0.5 * (w + w_new)) * dt
-        xd[X_ETYRE] += f_x * (0.5 * (w + w_new) * p[VP_RW] - v) * dt
-        xd[iw] = w_new
+    decay = slip_decay(v, p, dt)
+    k_l, f_l, w_l, eb_l, et_l = _rear_wheel(xd[X_WL], xd[X_KL], v, fz, t_ds, t_brake, decay,
+                                            p, dt)
+    if xd[X_WR] == xd[X_WL] and xd[X_KR] == xd[X_KL]:
+        # same state, same driveshaft torque, load and brake: the right wheel's step is
+        # the left one's (the driveline is symmetric, so this is the usual case)
+        k_r, f_r, w_r, eb_r, et_r = k_l, f_l, w_l, eb_l, et_l
+    else:
+        k_r, f_r, w_r, eb_r, et_r = _rear_wheel(xd[X_WR], xd[X_KR], v, fz, t_ds, t_brake,
+                                                decay, p, dt)
+    xd[X_KL], xd[X_WL], xd[X_KR], xd[X_WR] = k_l, w_l, k_r, w_r
+    xd[X_EBRAKE] += eb_l
+    xd[X_ETYRE] += et_l
+    xd[X_EBRAKE] += eb_r
+    xd[X_ETYRE] += et_r
+    f_x_total = 0.0 + f_l + f_r
     f_road, f_coulomb = road_forces(v, grade, u[I_BRAKE], p)
     f_other = f_x_total - f_road
     fr, stuck = ground_friction(v, f_other, f_coulomb, f_coulomb, V_STICK)
@@ -426,12 +499,17 @@ def _wheels_and_body(xd: np.ndarray, u: np.ndarray, t_ds: float, vd: VehicleData
     xd[X_DIST] += v_mid * dt
 
 
-@numba.njit(cache=True)
+@inlined_kernel
 def plant_substep(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, u: np.ndarray,
-                  eu: np.ndarray, eo: np.ndarray, f_axial: np.ndarray, pd: PlantData,
-                  dt: float) -> None:
-    """Advance the whole plant by one substep dt (s)."""
+                  sc: np.ndarray, pd: PlantData, dt: float) -> None:
+    """Advance the whole plant by one substep dt (s).
+
+    sc: SCRATCH with this tick's constants set by :func:`_tick_constants`.
+    """
     ed, cd, td, vd, cp = pd.engine, pd.clutch, pd.trans, pd.vehicle, pd.couplings
+    eu = sc[SC_EU:SC_EU_END]
+    eo = sc[SC_EO:SC_EO_END]
+    f_axial = sc[SC_FAX:SC_FAX + N_RAILS]
     w_e = xe[E.S_OMEGA]
     # coupling torques from the current state (explicit)
     t1 = coupling_torque(xd[X_TW1], w_e - xd[X_WCP], cp[CK1], cp[CD1])
@@ -440,14 +518,14 @@ def plant_substep(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, u: np.ndarray,
     w_wheels = 0.5 * (xd[X_WL] + xd[X_WR])
     t_ds = coupling_torque(xd[X_TWDS], w_cage - w_wheels, vd.p[VP_KDS], vd.p[VP_DDS])
     # engine and motor, loaded by the crank coupling
-    _engine_inputs(u, eu, t1)
-    E.engine_substep(xe, eu, ed.p, ed.pe, ed.tables, dt, False, eo)
+    eu[E.U_LOAD] = t1
+    E.engine_advance(xe, eu, ed.p, ed.pe, ed.tables, dt, sc[SC_KTH], sc[SC_KEM], False, eo)
     w_e_new = xe[E.S_OMEGA]
     xd[X_EIN] += (eo[E.O_MENG] + eo[E.O_MMASS] + eo[E.O_MEM]) * 0.5 * (w_e + w_e_new) * dt
     # clutch, hydraulics, synchronizers, gears, rails
     w_cp_old, w_cs_old, w_in_old, w_out_old = xd[X_WCP], xd[X_WCS], xd[X_WIN], xd[X_WOUT]
     _clutch_step(xd, u, t1, t2, cd, dt)
-    _hydraulics_step(xt, u, td, dt)
+    _hydraulics_step(xt, sc, td.p, dt)
     _axial_forces_on_cones(xt, td, f_axial)
     _gearbox_step(xd, xt, t2, t_ds, f_axial, td, dt)
     _rails_step(xd, xt, f_axial, td, dt)
@@ -471,7 +549,7 @@ def plant_substep(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, u: np.ndarray,
     _faults(xe, xd, xt, eo, ed)
 
 
-@numba.njit(cache=True)
+@inlined_kernel
 def _faults(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, eo: np.ndarray,
             ed: E.EngineData) -> None:
     bits = int(xd[X_FAULTS])
@@ -486,7 +564,7 @@ def _faults(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, eo: np.ndarray,
     xd[X_FAULTS] = float(bits)
 
 
-@numba.njit(cache=True)
+@kernel
 def _write_outputs(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, eo: np.ndarray,
                    y: np.ndarray, pd: PlantData) -> None:
     y[Y_TIME] = xd[X_TIME]
@@ -526,25 +604,34 @@ def _write_outputs(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, eo: np.ndarra
     y[Y_FAULT_FLAGS] = xd[X_FAULTS]
 
 
-@numba.njit(cache=True)
+@kernel
 def plant_tick(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, u: np.ndarray,
                y: np.ndarray, scratch: np.ndarray, pd: PlantData, n_sub: int,
                dt: float) -> None:
     """One tick: sanitize inputs, n_sub substeps of dt, write the outputs.
 
-    scratch: SCRATCH-sized work array (engine inputs/outputs, cone forces), so the
-    loop allocates nothing.
+    scratch: SCRATCH-sized work array (engine inputs/outputs, cone forces, the tick's
+    constants), so the loop allocates nothing.
     """
     _sanitize(u, pd)
-    eu = scratch[SC_EU:SC_EU_END]
-    eo = scratch[SC_EO:SC_EO_END]
-    f_axial = scratch[SC_FAX:SC_FAX + N_RAILS]
+    _tick_constants(u, scratch, pd, dt)
     for _ in range(n_sub):
-        plant_substep(xe, xd, xt, u, eu, eo, f_axial, pd, dt)
-    _write_outputs(xe, xd, xt, eo, y, pd)
+        plant_substep(xe, xd, xt, u, scratch, pd, dt)
+    _write_outputs(xe, xd, xt, scratch[SC_EO:SC_EO_END], y, pd)
 
 
-@numba.njit(cache=True)
+@kernel
+def _copy_row(src: np.ndarray, dst: np.ndarray) -> None:
+    """dst[:] = src for two 1-D arrays of one length, element by element (a slice
+    assignment would need numba's runtime for its overlap check, and cost more than
+    the copy at one tick's outputs)."""
+    if dst.shape[0] != src.shape[0]:
+        raise ValueError("row length does not match")
+    for i in range(src.shape[0]):
+        dst[i] = src[i]
+
+
+@kernel
 def plant_run(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, u: np.ndarray,
               y: np.ndarray, scratch: np.ndarray, pd: PlantData, n_sub: int, dt: float,
               n_ticks: int, trace: np.ndarray) -> None:
@@ -554,18 +641,18 @@ def plant_run(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, u: np.ndarray,
     for k in range(n_ticks):
         plant_tick(xe, xd, xt, u, y, scratch, pd, n_sub, dt)
         if record:
-            trace[k, :] = y
+            _copy_row(y, trace[k])
 
 
-@numba.njit(cache=True)
+@kernel
 def plant_play(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, u: np.ndarray,
                y: np.ndarray, scratch: np.ndarray, pd: PlantData, n_sub: int, dt: float,
                schedule: np.ndarray, trace: np.ndarray) -> None:
     """One tick per row of schedule (inputs), outputs of each tick into trace."""
     for k in range(schedule.shape[0]):
-        u[:] = schedule[k]
+        _copy_row(schedule[k], u)
         plant_tick(xe, xd, xt, u, y, scratch, pd, n_sub, dt)
-        trace[k, :] = y
+        _copy_row(y, trace[k])
 
 
 # ---------------------------------------------------------------------------

@@ -3,16 +3,21 @@
 Tables are never extrapolated: outside the axis the edge value holds (the thesis's
 maps are clamped at their edges). Axes must be strictly increasing (the parameter
 loader checks that).
+
+Several tables over one axis at one point (the engine's maps over speed) share one
+bracket search: :func:`bracket` once, then :func:`lookup1` / :func:`lookup2` per
+table, with the same arithmetic as :func:`interp1_clamped` / :func:`interp2_clamped`.
 """
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from plant.jit import kernel
 
-@numba.njit(cache=True)
-def _bracket(xa: np.ndarray, x: float) -> tuple[int, float]:
+
+@kernel
+def bracket(xa: np.ndarray, x: float) -> tuple[int, float]:
     """Index lo and fraction f with x = xa[lo] + f (xa[lo+1]-xa[lo]), clamped."""
     n = xa.shape[0]
     if x <= xa[0]:
@@ -29,19 +34,31 @@ def _bracket(xa: np.ndarray, x: float) -> tuple[int, float]:
     return lo, (x - xa[lo]) / (xa[hi] - xa[lo])
 
 
-@numba.njit(cache=True)
+@kernel
 def interp2_clamped(xa: np.ndarray, ya: np.ndarray, z: np.ndarray,
                     x: float, y: float) -> float:
     """Bilinear interpolation of z[x, y], clamped at the table edges (no extrapolation)."""
-    i, fx = _bracket(xa, x)
-    j, fy = _bracket(ya, y)
+    i, fx = bracket(xa, x)
+    j, fy = bracket(ya, y)
+    return lookup2(z, i, fx, j, fy)
+
+
+@kernel
+def interp1_clamped(xa: np.ndarray, ya: np.ndarray, x: float) -> float:
+    """Linear interpolation in a strictly increasing table, held at the ends."""
+    i, f = bracket(xa, x)
+    return lookup1(ya, i, f)
+
+
+@kernel
+def lookup1(ya: np.ndarray, i: int, f: float) -> float:
+    """ya at the point bracket(xa, x) = (i, f) found on ya's axis."""
+    return ya[i] + f * (ya[i + 1] - ya[i])
+
+
+@kernel
+def lookup2(z: np.ndarray, i: int, fx: float, j: int, fy: float) -> float:
+    """z at the point (i, fx), (j, fy) bracketed on z's two axes."""
     z0 = z[i, j] + fy * (z[i, j + 1] - z[i, j])
     z1 = z[i + 1, j] + fy * (z[i + 1, j + 1] - z[i + 1, j])
     return z0 + fx * (z1 - z0)
-
-
-@numba.njit(cache=True)
-def interp1_clamped(xa: np.ndarray, ya: np.ndarray, x: float) -> float:
-    """Linear interpolation in a strictly increasing table, held at the ends."""
-    i, f = _bracket(xa, x)
-    return ya[i] + f * (ya[i + 1] - ya[i])

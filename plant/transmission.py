@@ -41,10 +41,10 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numba
 import numpy as np
 
 from plant.friction import ground_friction
+from plant.jit import kernel
 from plant.layout import Layout
 from plant.tables import interp1_clamped
 from plant.params import DrivelineParams, TransmissionParams
@@ -157,7 +157,7 @@ def pack_transmission(t: TransmissionParams, d: DrivelineParams) -> Transmission
 # ---------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@kernel
 def line_pressure_step(p_line: float, i_line: float, q_use: float, p: np.ndarray,
                        td: TransmissionData, dt: float) -> float:
     """Line pressure after dt: C dp/dt = Q_pump - Q_use - Q_regulator (Pa).
@@ -165,13 +165,25 @@ def line_pressure_step(p_line: float, i_line: float, q_use: float, p: np.ndarray
     The regulating valve vents k_reg (p - p_set) above its setpoint; the relief valve
     caps the pressure.
     """
-    p_set = interp1_clamped(td.line_x, td.line_y, i_line)
+    return line_pressure_advance(p_line, line_setpoint(i_line, td), q_use, p, dt)
+
+
+@kernel
+def line_setpoint(i_line: float, td: TransmissionData) -> float:
+    """Setpoint of the line pressure regulator at line current i_line (Pa)."""
+    return interp1_clamped(td.line_x, td.line_y, i_line)
+
+
+@kernel
+def line_pressure_advance(p_line: float, p_set: float, q_use: float, p: np.ndarray,
+                          dt: float) -> float:
+    """:func:`line_pressure_step` with the setpoint p_set = :func:`line_setpoint` given."""
     q_reg = p[TP_KREG] * max(0.0, p_line - p_set)
     p_new = p_line + dt * (p[TP_QPUMP] - q_use - q_reg) / p[TP_CLINE]
     return min(p[TP_PRELIEF], max(0.0, p_new))
 
 
-@numba.njit(cache=True)
+@kernel
 def valve_command(cmd: float, current: float, p_line: float, td: TransmissionData,
                   lag: float) -> float:
     """Pressure the valve regulates to (Pa) after one step: the current characteristic,
@@ -179,11 +191,24 @@ def valve_command(cmd: float, current: float, p_line: float, td: TransmissionDat
 
     lag: 1 - exp(-dt/tau_valve), the exact PT1 factor of the step (same for all valves).
     """
-    target = min(interp1_clamped(td.valve_x, td.valve_y, current), p_line)
+    return valve_command_advance(cmd, valve_pressure(current, td), p_line, lag)
+
+
+@kernel
+def valve_pressure(current: float, td: TransmissionData) -> float:
+    """Pressure the valve's current characteristic asks for at `current` (Pa)."""
+    return interp1_clamped(td.valve_x, td.valve_y, current)
+
+
+@kernel
+def valve_command_advance(cmd: float, p_valve: float, p_line: float, lag: float) -> float:
+    """:func:`valve_command` with the characteristic's p_valve = :func:`valve_pressure`
+    given (constant while the current is)."""
+    target = min(p_valve, p_line)
     return cmd + (target - cmd) * lag
 
 
-@numba.njit(cache=True)
+@kernel
 def valve_flow(p_ch: float, cmd: float, p: np.ndarray) -> float:
     """Flow into the chamber (m^3/s): conductance x (command - chamber pressure), clipped
     to the valve's flow limit. Negative flow vents to tank."""
@@ -191,7 +216,7 @@ def valve_flow(p_ch: float, cmd: float, p: np.ndarray) -> float:
     return min(p[TP_QV], max(-p[TP_QV], q))
 
 
-@numba.njit(cache=True)
+@kernel
 def chamber_step(p_ch: float, q_valve: float, q_piston: float, p: np.ndarray,
                  dt: float) -> float:
     """Chamber pressure after dt: C_ch dp/dt = Q_valve - Q_piston, never below 0."""
@@ -203,7 +228,7 @@ def chamber_step(p_ch: float, q_valve: float, q_piston: float, p: np.ndarray,
 # ---------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@kernel
 def detent_force(x: float, p: np.ndarray) -> float:
     """Three-notch detent (neutral, both gears): -F sin(2 pi x / x_end), N."""
     if abs(x) >= p[TP_XEND]:
@@ -211,7 +236,7 @@ def detent_force(x: float, p: np.ndarray) -> float:
     return -p[TP_FDET] * math.sin(2.0 * math.pi * x / p[TP_XEND])
 
 
-@numba.njit(cache=True)
+@kernel
 def stop_force(x: float, v: float, limit: float, p: np.ndarray) -> float:
     """Penalty contact of a stop at +-limit (N, pushes back towards the inside)."""
     if x > limit:
@@ -221,7 +246,7 @@ def stop_force(x: float, v: float, limit: float, p: np.ndarray) -> float:
     return 0.0
 
 
-@numba.njit(cache=True)
+@kernel
 def cone_axial_force(xs: float, vs: float, indexed: bool, p: np.ndarray) -> float:
     """Axial force on the synchronizer cone (N >= 0) for sleeve travel xs >= 0 on its side.
 
@@ -236,7 +261,7 @@ def cone_axial_force(xs: float, vs: float, indexed: bool, p: np.ndarray) -> floa
     return f
 
 
-@numba.njit(cache=True)
+@kernel
 def sleeve_step(x: float, v: float, f_drive: float, f_static: float, f_dynamic: float,
                 p: np.ndarray, dt: float) -> tuple[float, float]:
     """Semi-implicit Euler of sleeve + fork with Karnopp rail friction.
@@ -251,6 +276,16 @@ def sleeve_step(x: float, v: float, f_drive: float, f_static: float, f_dynamic: 
     if v != 0.0 and v_new * v < 0.0 and abs(f_drive) <= f_static:
         v_new = 0.0                 # friction stops the sleeve within this step
     return x + v_new * dt, v_new
+
+
+@kernel
+def sleeve_held(v: float, f_bound: float, f_static: float) -> bool:
+    """True if :func:`sleeve_step` surely takes its stuck branch (x stays, v = 0) for
+    any drive force of magnitude at most f_bound: v inside the stick band and f_bound
+    below the static friction. The 1e-9 relative margin covers the rounding of the
+    force sum that f_bound (the sum of the terms' magnitudes) bounds, so a caller can
+    skip a term whose exact value cannot change the outcome (the detent's sine)."""
+    return abs(v) <= V_STICK and f_bound * (1.0 + 1e-9) <= f_static
 
 
 def transmission_initialize(x: np.ndarray, td: TransmissionData, gear: int,

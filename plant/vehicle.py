@@ -20,9 +20,9 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numba
 import numpy as np
 
+from plant.jit import kernel
 from plant.layout import Layout
 from plant.params import DrivelineParams, VehicleParams
 
@@ -70,7 +70,7 @@ def pack_vehicle(v: VehicleParams, d: DrivelineParams) -> VehicleData:
     return VehicleData(p=p)
 
 
-@numba.njit(cache=True)
+@kernel
 def tyre_force(kappa: float, fz: float, p: np.ndarray) -> float:
     """Longitudinal tyre force (N): mu Fz tanh(C_kappa kappa / (mu Fz))."""
     if fz <= 0.0:
@@ -79,15 +79,30 @@ def tyre_force(kappa: float, fz: float, p: np.ndarray) -> float:
     return f_max * math.tanh(p[VP_CK] * kappa / f_max)
 
 
-@numba.njit(cache=True)
+@kernel
 def slip_step(kappa: float, v_slip: float, v: float, p: np.ndarray, dt: float) -> float:
     """Transient slip after dt: sigma dk/dt + max(|v|, v_low) k = v_slip (exact PT1)."""
+    return slip_advance(kappa, v_slip, v, p, slip_decay(v, p, dt))
+
+
+@kernel
+def slip_decay(v: float, p: np.ndarray, dt: float) -> float:
+    """exp(-dt max(|v|, v_low) / sigma): the slip PT1's decay over dt at body speed v,
+    the same for both wheels."""
+    vr = max(abs(v), p[VP_VLOW])
+    return math.exp(-dt * vr / p[VP_SIGMA])
+
+
+@kernel
+def slip_advance(kappa: float, v_slip: float, v: float, p: np.ndarray,
+                 decay: float) -> float:
+    """:func:`slip_step` with its decay = :func:`slip_decay` (v, dt) given."""
     vr = max(abs(v), p[VP_VLOW])
     target = v_slip / vr
-    return target + (kappa - target) * math.exp(-dt * vr / p[VP_SIGMA])
+    return target + (kappa - target) * decay
 
 
-@numba.njit(cache=True)
+@kernel
 def rear_wheel_load(a_x: float, grade: float, p: np.ndarray) -> float:
     """Normal load of one rear wheel (N), static share plus load transfer m a h / L."""
     cos_g = 1.0 / math.sqrt(1.0 + grade * grade)
@@ -95,7 +110,7 @@ def rear_wheel_load(a_x: float, grade: float, p: np.ndarray) -> float:
     return max(0.0, 0.5 * fz)
 
 
-@numba.njit(cache=True)
+@kernel
 def road_forces(v: float, grade: float, brake: float, p: np.ndarray) -> tuple[float, float]:
     """(aero + grade force opposing motion, Coulomb resistance magnitude), N.
 
