@@ -1,7 +1,8 @@
 """Plant server + ECU + TCU + driver on one virtual bus, in lockstep.
 
 Each 1 ms tick runs the driver, the ECU, the TCU and then the plant server, in that
-order, all on python-can's virtual bus: the controllers' frames of tick k reach the
+order, all on python-can's virtual bus (frames shared, not copied, per
+receiver: hil/lockstep_bus.py): the controllers' frames of tick k reach the
 plant in tick k, the plant's frames of tick k reach the controllers in tick k+1 (one
 tick of bus delay, like a real 1 ms frame). Deterministic and as fast as the
 machine; the same nodes run as separate processes in wall-clock time too.
@@ -15,7 +16,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import can
 import numpy as np
 
 from ecu_tcu.ecu import Ecu
@@ -24,6 +24,7 @@ from ecu_tcu.strategies import PHASES, ShiftCalibration
 from ecu_tcu.tcu import Tcu
 from hil.clock import VirtualClock
 from hil.e2e import load_e2e
+from hil.lockstep_bus import LockstepVirtualBus
 from hil.mapping import load_contract
 from hil.paths import default_e2e
 from hil.server import PlantServer
@@ -81,8 +82,7 @@ def run_shift(gear_from: int, gear_to: int, strategy: str = "conventional",
     db_codec = contract.codec
     e2e = load_e2e(default_e2e(), db_codec.db)
     channel = f"system-{next(_channels)}"
-    buses = [can.Bus(interface="virtual", channel=channel, rx_queue_size=20000)
-             for _ in range(4)]
+    buses = [LockstepVirtualBus(channel=channel, rx_queue_size=20000) for _ in range(4)]
     recorder = None
     if log_path is not None:
         from hil.recorder import Recorder

@@ -16,16 +16,32 @@ larger than allowed), CRC error.
 from __future__ import annotations
 
 import enum
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
 import cantools
-from cantools.autosar.end_to_end import check_profile2_crc, compute_profile2_crc
+from cantools.autosar.end_to_end import compute_profile2_crc
 
 from plant.errors import ParameterError
 from plant.params import parse_toml, read_text_file
 
 COUNTER_MODULO = 16
+CRC_CACHE_SIZE = 8192   # payloads remembered (~1 MB); a 1 kHz frame's repeats hit it
+
+
+@functools.lru_cache(maxsize=CRC_CACHE_SIZE)
+def profile2_crc(body: bytes, data_id: int) -> int:
+    """cantools' profile-2 CRC of a payload whose bytes 1..n-1 are ``body``, memoized.
+
+    cantools computes CRC-8H2F bit by bit in pure Python (crccheck), about 0.5 us per
+    byte: 14 us for a 24-byte frame, twice per frame and hop (seal, check). The CRC
+    is a pure function of the bytes and the data ID, so each distinct payload is
+    computed once: a receiver in the sender's process (lockstep) finds the sender's
+    result, and frames that repeat (steady commands: 16 counter values) cost a dict
+    lookup.
+    """
+    return compute_profile2_crc(b"\x00" + body, data_id)
 
 
 @dataclass(frozen=True)
@@ -115,9 +131,8 @@ class E2ESender:
 
     def seal(self, payload: bytes | bytearray) -> bytes:
         """Write the profile-2 CRC into byte 0 of an encoded payload."""
-        data = bytearray(payload)
-        data[0] = compute_profile2_crc(bytes(data), self.cfg.data_ids[data[1] & 0x0F])
-        return bytes(data)
+        body = bytes(payload[1:])
+        return bytes((profile2_crc(body, self.cfg.data_ids[body[0] & 0x0F]),)) + body
 
 
 class E2EReceiver:
@@ -129,7 +144,7 @@ class E2EReceiver:
 
     def check(self, payload: bytes) -> E2EStatus:
         counter = payload[1] & 0x0F
-        if not check_profile2_crc(payload, self.cfg.data_ids[counter]):
+        if payload[0] != profile2_crc(bytes(payload[1:]), self.cfg.data_ids[counter]):
             return E2EStatus.CRC_ERROR
         last = self.last_counter
         self.last_counter = counter

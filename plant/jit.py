@@ -25,3 +25,19 @@ import numba
 kernel = numba.njit(cache=True, error_model="numpy", _nrt=False)
 
 inlined_kernel = numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+
+
+def entry_point(dispatcher, *args):
+    """The compiled function of ``dispatcher`` for the types of ``args``, called without
+    numba's per-call type dispatch.
+
+    Dispatch costs about 5 us per call when an argument is a NamedTuple of arrays (the
+    packed parameters): numba computes its type element by element each time, half the
+    cost of a whole 20-substep plant tick. The entry point skips that and does no type
+    check at all, so only call it with arguments of exactly the types given here (the
+    Plant's own state arrays). With the JIT disabled this is the plain function.
+    """
+    if not isinstance(dispatcher, numba.core.dispatcher.Dispatcher):
+        return dispatcher
+    sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+    return dispatcher.compile(sig)

@@ -31,7 +31,7 @@ from plant.clutch import (CP_BAND, CP_JP, CP_JS, ClutchData, actuator_step, axia
 from plant.coupling import coupling_torque
 from plant.errors import ParameterError, PlantStateError
 from plant.friction import ground_friction, karnopp, lock_speeds, stick_torque
-from plant.jit import inlined_kernel, kernel
+from plant.jit import entry_point, inlined_kernel, kernel
 from plant.layout import Layout
 from plant.params import PlantParams, load_params
 from plant.transmission import (N_RAILS, TP_AREA, TP_TAUV, TP_CDRAG, TP_FD, TP_FDET, TP_FS, TP_IFD,
@@ -696,6 +696,7 @@ class Plant:
         self.scratch = np.zeros(SCRATCH.size)
         self._state = "instantiated"
         self._no_trace = np.zeros((0, len(S.OUTPUTS)))
+        self._run = None        # plant_run's compiled entry for our own arrays, on first step
 
     # --- lifecycle -----------------------------------------------------------
     def initialize(self, op: OperatingPoint | None = None) -> None:
@@ -759,8 +760,18 @@ class Plant:
         """
         if self._state != "initialized":
             raise PlantStateError(f"step: plant is {self._state}, call initialize() first")
-        plant_run(self.xe, self.xd, self.xt, self.u, self.y, self.scratch, self.data,
-                  self.n_sub, self.dt, n_ticks, self._no_trace if trace is None else trace)
+        if trace is not None:
+            plant_run(self.xe, self.xd, self.xt, self.u, self.y, self.scratch, self.data,
+                      self.n_sub, self.dt, n_ticks, trace)
+            return self.y
+        if self._run is None:
+            # the per-tick path of the servers: skip numba's type dispatch (only our own
+            # arrays of fixed types go through it)
+            self._run = entry_point(plant_run, self.xe, self.xd, self.xt, self.u, self.y,
+                                    self.scratch, self.data, self.n_sub, self.dt, 1,
+                                    self._no_trace)
+        self._run(self.xe, self.xd, self.xt, self.u, self.y, self.scratch, self.data,
+                  self.n_sub, self.dt, int(n_ticks), self._no_trace)
         return self.y
 
     def play(self, schedule: np.ndarray, trace: np.ndarray) -> None:
