@@ -197,5 +197,6 @@ class DriverNode(ControllerNode):
         self.inputs = inputs
 
     def step(self, k: int, now: float) -> None:
+        self.poll(now)          # listens to nothing, but keeps its receive queue empty
         if self.due("DRIVER_Inputs", k):
             self.send("DRIVER_Inputs", self.inputs(now), now)

@@ -1,0 +1,46 @@
+"""Controller nodes on the bus: what they send, and that they never clog it."""
+
+from __future__ import annotations
+
+import itertools
+
+import can
+
+from ecu_tcu.nodes import DriverNode
+from hil.e2e import E2EReceiver, E2EStatus, load_e2e
+from hil.mapping import load_contract
+from hil.paths import default_e2e
+
+_channels = itertools.count()
+
+
+def _pedal(_t: float) -> dict[str, float]:
+    return {"AcceleratorPedal": 0.4, "BrakePedal": 0.0, "ShiftRequest": 0, "DriveMode": 1.0,
+            "RoadGrade": 0.0}
+
+
+def test_driver_drains_its_queue_so_senders_never_drop_frames_to_it():
+    """A node that listens to nothing still empties its receive queue: with a 5-frame
+    queue, 100 ticks of a 1 ms sender would otherwise fail from the 6th frame on."""
+    codec = load_contract().codec
+    e2e = load_e2e(default_e2e(), codec.db)
+    ch = f"nodes-{next(_channels)}"
+    driver_bus = can.Bus(interface="virtual", channel=ch, rx_queue_size=5)
+    other = can.Bus(interface="virtual", channel=ch, rx_queue_size=1000)
+    driver = DriverNode(driver_bus, codec, e2e, _pedal)
+    rcv = E2EReceiver(e2e["DRIVER_Inputs"])
+    mc = codec.by_name["DRIVER_Inputs"]
+    try:
+        frames = 0
+        for k in range(100):
+            other.send(can.Message(arbitration_id=0x180, data=bytes(24), is_fd=True,
+                                   is_extended_id=False), timeout=0)
+            driver.step(k, k * 1e-3)
+            while (msg := other.recv(timeout=0)) is not None:
+                assert msg.arbitration_id == mc.frame_id
+                assert rcv.check(bytes(msg.data)) is E2EStatus.OK
+                frames += 1
+        assert frames == 10                      # 10 ms cycle over 100 ticks
+    finally:
+        driver_bus.shutdown()
+        other.shutdown()
