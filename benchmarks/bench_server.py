@@ -3,7 +3,8 @@
 1. Breakdown (lockstep, in-process, virtual bus, candump log on): a client sends
    TCU_Valves and ECU_Control every tick and DRIVER_Inputs every 10 ticks, like a
    TCU/ECU would; each phase of the server's tick is timed:
-   rx + screen + E2E + decode, supervision, plant step, encode + E2E + send, log.
+   rx + screen + E2E + decode, supervision, plant step, encode + E2E + send, and the
+   log writes, which come after the frames are out (hil/server.py).
 2. Wall clock (default 30 s): ``amt-hil serve`` in its own process on udp_multicast
    with the same traffic from this process; its summary gives tick lateness
    p50/p99/p99.9/max, overruns and tick compute time.
@@ -11,6 +12,8 @@
    scheme, run for the same time on the same machine in the same run.
 
 Targets (issue 4): tick compute p99 < 200 us; lateness p99 within 2x the C loop's.
+Tick compute is receive .. last frame sent, the latency a TCU sees; the log writes
+after it are shown separately ("busy" includes them).
 
     .venv/bin/python benchmarks/bench_server.py [--seconds 30]
 """
@@ -40,7 +43,8 @@ from hil.mapping import load_contract  # noqa: E402
 from hil.server import PlantServer  # noqa: E402
 from plant.plant import OperatingPoint, Plant  # noqa: E402
 
-PHASES = ("rx+e2e+decode", "supervision", "plant step", "encode+e2e+send", "log flush")
+PHASES = ("rx+e2e+decode", "supervision", "plant step", "encode+e2e+send",
+          "log (after send)")
 
 
 def _timed(fn, acc, key):
@@ -67,7 +71,7 @@ def breakdown(ticks: int, log_path: Path) -> dict[str, np.ndarray]:
     server._apply_substitutes = _timed(server._apply_substitutes, acc, PHASES[1])
     plant.step = _timed(plant.step, acc, PHASES[2])
     server._transmit = _timed(server._transmit, acc, PHASES[3])
-    rec.maybe_flush = _timed(rec.maybe_flush, acc, PHASES[4])
+    server.write_log = _timed(server.write_log, acc, PHASES[4])
     client = Client(cbus, contract)
     total = []
     for k in range(ticks):
@@ -164,7 +168,8 @@ def main() -> None:
     for q in ("p50", "p99", "p99.9", "max"):
         c = f"{floor[q]:14.1f}" if floor else f"{'n/a':>14s}"
         print(f"{q:22s}{late[q]:12.1f}{c}")
-    print(f"{'tick compute p99 us':22s}{comp['p99']:12.1f}")
+    print(f"{'tick compute p99 us':22s}{comp['p99']:12.1f}   (receive .. frames sent)")
+    print(f"{'tick busy p99 us':22s}{wall['tick_busy_us']['p99']:12.1f}   (with logging)")
     print(f"rx frames {wall['counts'].get('rx_frames', 0)}, tx frames "
           f"{wall['counts'].get('tx_frames', 0)}, e2e errors {wall['counts'].get('e2e_errors', 0)}")
     ok_compute = comp["p99"] < 200

@@ -5,7 +5,8 @@ One tick (DESIGN.md, "Data flow of one 1 ms tick")::
     bus.recv (bounded drain) -> screen (ids, length, flags) -> E2E + supervision
     -> decode, clamp to the DBC range, units to SI -> plant inputs
     -> plant.step(1 tick) -> frames due by their cycle time: encode, counter + CRC
-    -> bus.send(timeout=0) -> recorder
+    -> bus.send(timeout=0)
+    then, off the latency-critical path: the tick's received and sent frames -> recorder
 
 The same :meth:`PlantServer.tick` runs under the wall clock (HIL) and the virtual
 clock (lockstep: tests, faster-than-real-time runs); nothing else differs, so the
@@ -78,8 +79,10 @@ class PlantServer:
         self.overruns = 0
         self.skipped_ticks = 0
         self.worst_lateness = 0.0
-        self.compute = np.zeros(STATS_TICKS)
+        self.compute = np.zeros(STATS_TICKS)    # s, receive .. last send (frames out)
+        self.busy = np.zeros(STATS_TICKS)       # s, the whole tick, logging included
         self.lateness = np.zeros(STATS_TICKS)
+        self._to_log: list[can.Message] = []    # this tick's frames, in bus order
         self.flags: Counter = Counter()         # per-message "clamped" flags
         getters = self._server_getters()
         self.tx = [_TxFrame(b, i % b.cycle_ticks, getters) for i, b in enumerate(contract.tx)]
@@ -105,16 +108,30 @@ class PlantServer:
 
     # --- one tick -----------------------------------------------------------------
     def tick(self, now: float) -> None:
-        """Receive, supervise, step the plant one tick, transmit what is due."""
+        """Receive, supervise, step the plant one tick, transmit what is due, log."""
+        self.exchange(now)
+        self.write_log()
+
+    def exchange(self, now: float) -> None:
+        """The latency-critical part of a tick: frames in, plant step, frames out."""
         self._receive(now)
         for sup in self.supervisors.values():
             sup.on_tick(now, self.counts)
         self._apply_substitutes()
         self.plant.step(1)
         self._transmit(now)
-        if self.recorder is not None:
-            self.recorder.maybe_flush(time.monotonic())
         self.ticks += 1
+
+    def write_log(self) -> None:
+        """Hand the tick's frames to the recorder, after they went out: formatting a
+        log line costs ~5 us per frame and a flush to disk far more, and neither must
+        delay the plant's frames."""
+        if self.recorder is None:
+            return
+        for msg in self._to_log:
+            self.recorder.log(msg)
+        self._to_log.clear()
+        self.recorder.maybe_flush(time.monotonic())
 
     def _receive(self, now: float) -> None:
         cfg = self.config
@@ -186,7 +203,7 @@ class PlantServer:
                 self.counts["tx_dropped"] += 1
                 log.debug("send dropped %s: %s", mc.name, err)
             if self.recorder is not None:
-                self.recorder.log(msg)
+                self._to_log.append(msg)
 
     def _stamp(self, now: float) -> float:
         """Frame timestamp: wall time under the real-time clock, sim time in lockstep."""
@@ -195,7 +212,7 @@ class PlantServer:
     def _log(self, msg: can.Message, now: float) -> None:
         if not self.clock.realtime:
             msg.timestamp = now                    # deterministic logs in lockstep
-        self.recorder.log(msg)
+        self._to_log.append(msg)
 
     # --- loop ---------------------------------------------------------------------
     def stop(self) -> None:
@@ -207,15 +224,21 @@ class PlantServer:
         n_max = math.inf if duration is None else round(duration / self.clock.period)
         self.clock.start()
         freeze_gc()
-        while not self._stop and self.ticks < n_max:
-            t = self.clock.wait()
-            start = time.perf_counter()
-            self.tick(t.now)
-            self._account(t, time.perf_counter() - start)
+        try:
+            while not self._stop and self.ticks < n_max:
+                t = self.clock.wait()
+                start = time.perf_counter()
+                self.exchange(t.now)
+                frames_out = time.perf_counter()
+                self.write_log()
+                self._account(t, frames_out - start, time.perf_counter() - start)
+        finally:
+            self.write_log()        # frames of a tick an error cut short are still logged
 
-    def _account(self, t, compute: float) -> None:
+    def _account(self, t, compute: float, busy: float) -> None:
         k = (self.ticks - 1) % STATS_TICKS
         self.compute[k] = compute
+        self.busy[k] = busy
         self.lateness[k] = t.lateness
         self.worst_lateness = max(self.worst_lateness, t.lateness)
         if t.behind >= 1:
@@ -232,6 +255,7 @@ class PlantServer:
     def summary(self) -> dict:
         n = min(self.ticks, STATS_TICKS)
         comp = self.compute[:n] * 1e6
+        busy = self.busy[:n] * 1e6
         late = self.lateness[:n] * 1e6
         out = {
             "ticks": self.ticks, "sim_time_s": self.plant.time,
@@ -248,6 +272,7 @@ class PlantServer:
         if n:
             qs = (("p50", 50), ("p99", 99), ("p99.9", 99.9), ("max", 100))
             out["tick_compute_us"] = {q: float(np.percentile(comp, p)) for q, p in qs}
+            out["tick_busy_us"] = {q: float(np.percentile(busy, p)) for q, p in qs}
             out["lateness_us"] = {q: float(np.percentile(late, p)) for q, p in qs}
         return out
 
