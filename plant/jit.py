@@ -2,7 +2,12 @@
 
 Every substep kernel is ``@kernel``: ``numba.njit`` with
 
-* ``cache=True``: compiled once per machine, loaded from the cache afterwards;
+* ``cache=True``: compiled once per machine, loaded from the cache afterwards. The
+  cache lives in a directory named by a digest of all of plant/*.py (see
+  :func:`use_versioned_cache`): numba checks only the caller's own source file, yet
+  a cached kernel contains the code of every kernel it calls (and the layout
+  constants it reads), so after an edit of engine.py alone a stale plant tick
+  would run the old engine on the new state layout;
 * ``error_model="numpy"``: no zero test (and exception path) on every float
   division; a division by zero gives inf/nan as in numpy. The kernels never divide
   by zero (parameters are range-checked, denominators guarded), and interpreted
@@ -20,7 +25,61 @@ to libm.
 
 from __future__ import annotations
 
+import hashlib
+import os
+import time
+from pathlib import Path
+
 import numba
+import numpy as np
+
+CACHE_KEEP_DAYS = 14    # other source versions' caches unused this long are removed
+
+
+def source_digest(folder: Path = Path(__file__).parent) -> str:
+    """16 hex digits of SHA-256 over the names and contents of folder/*.py."""
+    h = hashlib.sha256()
+    for f in sorted(folder.glob("*.py")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def use_versioned_cache() -> Path:
+    """Point numba's cache at ``<base>/<digest of plant/*.py>`` and return it.
+
+    base: $NUMBA_CACHE_DIR if set, else ~/.cache/amt-hil/numba ($XDG_CACHE_HOME).
+    Must run before the first kernel is decorated (plant.jit is imported first by
+    every kernel module). In the default base, other versions' directories are
+    pruned after CACHE_KEEP_DAYS without use.
+    """
+    base = os.environ.get("NUMBA_CACHE_DIR")
+    ours = not base
+    if ours:
+        xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        base = os.path.join(xdg, "amt-hil", "numba")
+    path = Path(base) / source_digest()
+    numba.config.CACHE_DIR = str(path)
+    if ours:                      # never tidy a directory the user named
+        _prune(path)
+    return path
+
+
+def _prune(current: Path) -> None:
+    try:
+        current.mkdir(parents=True, exist_ok=True)
+        os.utime(current)         # in use: numba writes deeper, not here
+        old = time.time() - CACHE_KEEP_DAYS * 86400
+        for d in current.parent.iterdir():
+            if d != current and d.is_dir() and len(d.name) == 16 and d.stat().st_mtime < old:
+                for f in sorted(d.rglob("*"), reverse=True):
+                    f.unlink() if f.is_file() else f.rmdir()
+                d.rmdir()
+    except OSError:
+        pass                      # a cache we cannot tidy is no reason not to run
+
+
+CACHE_PATH = use_versioned_cache()
 
 kernel = numba.njit(cache=True, error_model="numpy", _nrt=False)
 
@@ -41,3 +100,21 @@ def entry_point(dispatcher, *args):
         return dispatcher
     sig = tuple(dispatcher.typeof_pyval(a) for a in args)
     return dispatcher.compile(sig)
+
+
+TINY = 1e-250   # |x| below this is 0 in any SI quantity of this plant
+
+
+@kernel
+def flush_tiny(a: np.ndarray) -> None:
+    """Set the entries of a state vector with |x| < TINY to exactly 0.
+
+    Exponential decays towards 0 (a chamber venting to tank, a PT1 to a zero demand)
+    end in subnormal floats, and every operation on one takes a microcode assist on
+    x86, ~100x the normal cost: a vented chamber sitting at 4e-310 Pa made the
+    hydraulics a fifth of a plant tick. Run once per tick, it keeps states out of
+    that range; 1e-250 is physically zero for every quantity here.
+    """
+    for i in range(a.shape[0]):
+        if abs(a[i]) < TINY:
+            a[i] = 0.0

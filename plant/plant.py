@@ -31,7 +31,7 @@ from plant.clutch import (CP_BAND, CP_JP, CP_JS, ClutchData, actuator_step, axia
 from plant.coupling import coupling_torque
 from plant.errors import ParameterError, PlantStateError
 from plant.friction import ground_friction, karnopp, lock_speeds, stick_torque
-from plant.jit import entry_point, inlined_kernel, kernel
+from plant.jit import entry_point, flush_tiny, inlined_kernel, kernel
 from plant.layout import Layout
 from plant.params import PlantParams, load_params
 from plant.transmission import (N_RAILS, TP_AREA, TP_TAUV, TP_CDRAG, TP_FD, TP_FDET, TP_FS, TP_IFD,
@@ -617,6 +617,9 @@ def plant_tick(xe: np.ndarray, xd: np.ndarray, xt: np.ndarray, u: np.ndarray,
     _tick_constants(u, scratch, pd, dt)
     for _ in range(n_sub):
         plant_substep(xe, xd, xt, u, scratch, pd, dt)
+    flush_tiny(xe)
+    flush_tiny(xd)
+    flush_tiny(xt)
     _write_outputs(xe, xd, xt, scratch[SC_EO:SC_EO_END], y, pd)
 
 
