@@ -116,6 +116,7 @@ retard_request     0                                    0..curve max
 cut_request        0                                    0..n_cyl, rounded
 emotor_request     0                                    -1..1
 speed_target       last valid value (initially w_avg)   0..rev limit
+air_path           0 (keep the throttle)                0 or 1, else 0
 =================  ==================================  ===========================
 
 Should an internal state ever become non-finite, the controller resets itself and
@@ -161,6 +162,7 @@ class EcuInputs:
     cut_request: float = 0.0      # cylinders cut per 6 firings the TCU asks for
     emotor_request: float = 0.0   # -1..1 of the available motor torque (added)
     speed_target: float = 0.0     # rad/s engine speed to reach and hold (2)
+    air_path: int = 0             # 1: reduce through the throttle too (1, 2)
 
 
 @dataclass
@@ -429,6 +431,7 @@ class Ecu:
             "cut_req": float(round(_clip(_finite(inp.cut_request, 0.0), 0.0, self._n_cyl))),
             "em_req": _clip(_finite(inp.emotor_request, 0.0), -1.0, 1.0),
             "target": tgt,
+            "air": 1 if _finite(inp.air_path, 0.0) == 1.0 else 0,
         }
 
     # ------------------------------------------------------------ the models
@@ -611,6 +614,10 @@ class Ecu:
         if self._hold_timer > c.hold_time:
             t_air = max(t_comb, 0.0) + c.idle_reserve
             wastegate = 1.0
+        elif iv in (1, 2) and x["air"]:
+            # the TCU asks for the air path (conventional upshift): the throttle
+            # follows the reduced torque at once and the boost goes with it
+            t_air = min(t_air, max(t_comb, 0.0) + c.idle_reserve)
 
         # --- air path
         throttle = self.throttle_for_torque(t_air, wa, wastegate > 0.5)

@@ -130,7 +130,8 @@ class EcuNode(ControllerNode):
             retard_request=g("TCU_TorqueRequest", "RetardRequest"),
             cut_request=g("TCU_TorqueRequest", "CutRequest"),
             emotor_request=g("TCU_TorqueRequest", "EmotorRequest") if tcu_ok else 0.0,
-            speed_target=g("TCU_TorqueRequest", "SpeedTarget"))
+            speed_target=g("TCU_TorqueRequest", "SpeedTarget"),
+            air_path=int(g("TCU_TorqueRequest", "AirPathReduction")) if tcu_ok else 0)
         o = self.out = self.ecu.step(inp)
         self.send("ECU_Control", {"ThrottleDemand": o.throttle,
                                   "IgnitionRetard": o.ignition_retard,
@@ -183,7 +184,8 @@ class TcuNode(ControllerNode):
             self.send("TCU_TorqueRequest", {
                 "InterventionType": o.intervention, "TorqueLimit": o.torque_limit,
                 "RetardRequest": o.retard_request, "CutRequest": o.cut_request,
-                "EmotorRequest": o.emotor_request, "SpeedTarget": o.speed_target}, now)
+                "EmotorRequest": o.emotor_request, "SpeedTarget": o.speed_target,
+                "AirPathReduction": o.air_path}, now)
 
 
 class DriverNode(ControllerNode):

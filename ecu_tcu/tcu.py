@@ -66,6 +66,7 @@ class TcuOutputs:
     cut_request: float = 0.0
     emotor_request: float = 0.0
     speed_target: float = 0.0
+    air_path: int = 0          # 1: the ECU reduces through the throttle too
     phase: int = DRIVE
 
 
@@ -200,7 +201,12 @@ class Tcu:
         handler = {TORQUE_DOWN: self._torque_down, GEAR_OUT: self._gear_out,
                    SPEED_MATCH: self._speed_match, SYNC: self._sync,
                    CLUTCH_IN: self._clutch_in}[s.phase]
-        if handler(inp, out, tau):
+        done = handler(inp, out, tau)
+        # conventional upshift: the torque cut goes through the throttle too (Fig. 36),
+        # the partial-clutch one keeps it open for the boost (Fig. 38)
+        out.air_path = int(self.strategy == "conventional" and s.gear_to > s.gear_from
+                           and out.intervention != INTERVENTION_NONE)
+        if done:
             self._next_phase(inp)
         self._clutch_cmd = out.clutch_demand
 

@@ -127,6 +127,27 @@ def test_torque_limit_holds_throttle_then_closes_it_and_dumps_boost(params):
     assert log[1199].torque_estimate == pytest.approx(730.0, rel=0.01)
 
 
+def test_air_path_reduction_closes_the_throttle_at_once(params):
+    """The conventional upshift's request (limit 200 N*m, AirPathReduction 1) at 5000
+    rpm full load: from the first period on, the throttle is the one whose steady-state
+    torque is the limit plus the idle reserve (the inverse map), wastegate shut; the
+    same request without the flag keeps the throttle open (spark path only)."""
+    w = 5000 * RPM
+    outs = {}
+    for air in (0, 1):
+        ecu = Ecu(params)
+        for k in range(120):
+            iv = 1 if k >= 100 else 0
+            out = ecu.step(steady(w, pedal=1.0, drive_mode=1, intervention=iv,
+                                  torque_limit=200.0, air_path=air))
+        outs[air] = (ecu, out)
+    assert outs[0][1].throttle == 1.0
+    ecu, out = outs[1]
+    assert out.throttle < 0.5 and out.wastegate == 0.0
+    t_air = ecu.effective_for_indicated(ecu.map_torque(w, out.throttle), w)
+    assert t_air == pytest.approx(200.0 + ecu.cal.idle_reserve, abs=0.5)
+
+
 def test_limit_below_full_cut_is_absorbed_by_the_motor(params):
     """Limit -150 N*m at 3000 rpm: all cylinders cut (drag -M_r0) and the motor takes
     the rest: emotor = (-150 + M_r0)/generator envelope (rel 1e-9)."""
