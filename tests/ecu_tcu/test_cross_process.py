@@ -22,16 +22,19 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "hil.cli", *args]
 
 
-def test_four_processes_complete_an_upshift(tmp_path):
-    ch = f"239.75.{os.getpid() % 250}.{int(time.time()) % 250}"
-    bus = ["--interface", "udp_multicast", "--channel", ch]
+def test_four_processes_complete_an_upshift(tmp_path, udp_group):
+    bus = ["--interface", "udp_multicast", "--channel", udp_group.channel]
     log = tmp_path / "bus.log"
     hist = tmp_path / "tcu.json"
-    procs = [subprocess.Popen(_cli("serve", *bus, "--gear", "1", "--speed", "30",
-                                   "--duration", "14", "--log", str(log)),
-                              cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                              text=True)]
-    probe = can.Bus(interface="udp_multicast", channel=ch, fd=True)
+
+    def start(*args: str, out=subprocess.DEVNULL) -> subprocess.Popen:
+        return subprocess.Popen(_cli(*args), cwd=ROOT, env=udp_group.env, stdout=out,
+                                stderr=subprocess.PIPE, text=True)
+
+    procs = [start("serve", *bus, "--gear", "1", "--speed", "30", "--duration", "14",
+                   "--log", str(log))]
+    probe = can.Bus(interface="udp_multicast", channel=udp_group.channel, fd=True,
+                    port=udp_group.port)
     try:
         deadline = time.monotonic() + 60
         while True:                       # wait until the plant talks
@@ -39,19 +42,12 @@ def test_four_processes_complete_an_upshift(tmp_path):
             if m is not None and m.arbitration_id == 0x180:
                 break
             assert time.monotonic() < deadline, "plant server did not start"
-        procs.append(subprocess.Popen(_cli("ecu", *bus, "--duration", "10"), cwd=ROOT,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                      text=True))
-        procs.append(subprocess.Popen(_cli("tcu", *bus, "--duration", "9", "--no-auto",
-                                           "--history", str(hist)), cwd=ROOT,
-                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                      text=True))
+        procs.append(start("ecu", *bus, "--duration", "10"))
+        procs.append(start("tcu", *bus, "--duration", "9", "--no-auto", "--history",
+                           str(hist), out=subprocess.PIPE))
         time.sleep(3.0)                   # controllers up (imports, calibration maps)
-        procs.append(subprocess.Popen(_cli("driver", str(ROOT / "scenarios" /
-                                                         "driver_upshift.toml"), *bus,
-                                           "--duration", "5"), cwd=ROOT,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                      text=True))
+        procs.append(start("driver", str(ROOT / "scenarios" / "driver_upshift.toml"), *bus,
+                           "--duration", "5"))
         for p in procs[1:]:
             p.wait(timeout=120)
         procs[0].wait(timeout=120)

@@ -22,17 +22,17 @@ pytestmark = pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1",
                                 reason="wall-clock test: runs once, in the JIT pass")
 
 
-def test_server_process_answers_and_shuts_down_cleanly(tmp_path):
-    channel = f"239.74.{os.getpid() % 250}.{int(time.time()) % 250}"
+def test_server_process_answers_and_shuts_down_cleanly(tmp_path, udp_group):
+    channel = udp_group.channel
     log = tmp_path / "trace.log"
     summary = tmp_path / "summary.json"
     proc = subprocess.Popen(
         [sys.executable, "-m", "hil.cli", "serve", "--interface", "udp_multicast",
          "--channel", channel, "--gear", "2", "--speed", "40", "--log", str(log),
          "--summary-json", str(summary)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        cwd=ROOT, env=udp_group.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     contract = load_contract()
-    bus = can.Bus(interface="udp_multicast", channel=channel, fd=True)
+    bus = can.Bus(interface="udp_multicast", channel=channel, fd=True, port=udp_group.port)
     client = ContractClient(bus, contract)
     try:
         deadline = time.monotonic() + 60
