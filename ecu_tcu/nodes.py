@@ -177,7 +177,10 @@ class TcuNode(ControllerNode):
             plant_faults=int(g("PLANT_Status", "PlantFaultFlags")),
             sensors_ok=k < 5 or self.fresh("PLANT_Fast", now, SENSOR_TIMEOUT))
         o = self.out = self.tcu.step(inp)
-        frame = {"LineValveCurrent": o.line_valve, "ClutchPositionDemand": o.clutch_demand}
+        t = self.tcu
+        frame = {"LineValveCurrent": o.line_valve, "ClutchPositionDemand": o.clutch_demand,
+                 "ShiftPhase": o.phase,
+                 "TargetGear": t.shift.gear_to if t.shift is not None else t.gear}
         frame.update(dict(zip(self.VALVES, o.valves)))
         self.send("TCU_Valves", frame, now)
         if self.due("TCU_TorqueRequest", k):
@@ -194,11 +197,13 @@ class DriverNode(ControllerNode):
     SENDS = ("DRIVER_Inputs",)
 
     def __init__(self, bus, codec, e2e, inputs: Callable[[float], dict[str, float]],
-                 tick: float = 1e-3) -> None:
-        super().__init__(bus, codec, e2e, (), self.SENDS, tick)
+                 tick: float = 1e-3, listens: tuple[str, ...] = ()) -> None:
+        """inputs(now): the DBC values to send; listens: messages the inputs may read
+        through :meth:`get` (a driver who hears the engine)."""
+        super().__init__(bus, codec, e2e, listens, self.SENDS, tick)
         self.inputs = inputs
 
     def step(self, k: int, now: float) -> None:
-        self.poll(now)          # listens to nothing, but keeps its receive queue empty
+        self.poll(now)          # also keeps the receive queue empty
         if self.due("DRIVER_Inputs", k):
             self.send("DRIVER_Inputs", self.inputs(now), now)

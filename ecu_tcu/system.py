@@ -11,13 +11,13 @@ machine; the same nodes run as separate processes in wall-clock time too.
 from __future__ import annotations
 
 import itertools
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ecu_tcu.driver import PaddleDriver
 from ecu_tcu.ecu import Ecu
 from ecu_tcu.nodes import DriverNode, EcuNode, TcuNode
 from ecu_tcu.strategies import PHASES, ShiftCalibration
@@ -91,19 +91,10 @@ def run_shift(gear_from: int, gear_to: int, strategy: str = "conventional",
     ecu = EcuNode(buses[1], db_codec, e2e, Ecu(params))
     tcu = TcuNode(buses[2], db_codec, e2e, Tcu(params, strategy, calibration,
                                                 auto_shift=False))
-    up = gear_to > gear_from
-    request = {"t": math.inf}
+    paddle = PaddleDriver(gear_to > gear_from, pedal, shift_rpm * RPM)
 
     def driver_inputs(t: float) -> dict[str, float]:
-        # the driver hears the engine: paddle at shift_rpm (downshifts at 0.2 s)
-        if request["t"] == math.inf and (
-                (up and t >= 0.25 and (plant.output("engine_speed") >= shift_rpm * RPM
-                                       or t >= 0.4))
-                or (not up and t >= 0.2)):
-            request["t"] = t
-        req = (1 if up else 2) if request["t"] <= t < request["t"] + 0.05 else 0
-        return {"AcceleratorPedal": pedal, "BrakePedal": 0.0, "ShiftRequest": req,
-                "DriveMode": 1.0, "RoadGrade": 0.0}
+        return paddle.inputs(t, plant.output("engine_speed"))   # the driver hears the engine
 
     driver = DriverNode(buses[3], db_codec, e2e, driver_inputs)
     n = round(duration / plant.tick)
@@ -136,7 +127,7 @@ def run_shift(gear_from: int, gear_to: int, strategy: str = "conventional",
             b.shutdown()
     return SystemResult(t=np.arange(n) * plant.tick, outputs=outputs, phase=phase,
                         ecu=ecu_out, clutch_demand=clutch, history=list(tcu.tcu.history),
-                        fault=tcu.tcu.fault, t_request=request["t"], wall_time=wall,
+                        fault=tcu.tcu.fault, t_request=paddle.t_request, wall_time=wall,
                         server_summary=server.summary())
 
 

@@ -9,10 +9,13 @@ injection), so tests hand it a virtual bus.
 
 from __future__ import annotations
 
+import argparse
 import logging
+import re
 from typing import Any
 
 import can
+from can.util import cast_from_string
 
 from hil.errors import HilError
 
@@ -42,6 +45,22 @@ def bus_config(interface: str | None, channel: str | None, fd: bool,
         cfg.setdefault("rx_queue_size", VIRTUAL_RX_QUEUE)
     cfg.update(extra or {})
     return cfg
+
+
+def bus_kwarg(text: str) -> tuple[str, Any]:
+    """argparse type of ``--bus-kwargs``: ``KEY=VALUE`` with python-can's own value
+    casting (int, float, bool, else str), as python-can's command-line tools take it."""
+    m = re.fullmatch(r"([_a-zA-Z][_a-zA-Z0-9]*)=(\S*)", text)
+    if m is None:
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. port=43114, "
+                                         "app_name=MyRig, receive_own_messages=False)")
+    return m[1], cast_from_string(m[2])
+
+
+def add_bus_kwargs_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--bus-kwargs", type=bus_kwarg, nargs="+", default=[], metavar="KEY=VALUE",
+                   help="more keyword arguments for python-can's can.Bus (interface "
+                        "specific: port=43114 for udp_multicast, app_name=... for vector)")
 
 
 def open_bus(**config: Any) -> can.BusABC:

@@ -64,12 +64,16 @@ class PlantServer:
 
     def __init__(self, plant: Plant, bus: can.BusABC, contract: Contract,
                  clock: RealTimeClock | VirtualClock, recorder=None,
-                 config: ServerConfig | None = None) -> None:
+                 config: ServerConfig | None = None, trace=None) -> None:
+        """recorder: a :class:`hil.recorder.Recorder` for the frames; trace: a
+        :class:`hil.plant_trace.PlantTrace` for every tick's plant outputs and inputs."""
         self.plant = plant
         self.bus = bus
         self.contract = contract
         self.clock = clock
         self.recorder = recorder
+        self.trace = trace
+        self._tick_wall = 0.0                   # time.time() at the tick's start
         self.config = config or ServerConfig()
         self.counts: Counter = Counter()
         self.supervisors = {k: MessageSupervisor(b, timeout_factor=self.config.timeout_factor)
@@ -114,6 +118,7 @@ class PlantServer:
 
     def exchange(self, now: float) -> None:
         """The latency-critical part of a tick: frames in, plant step, frames out."""
+        self._tick_wall = time.time()
         self._receive(now)
         for sup in self.supervisors.values():
             sup.on_tick(now, self.counts)
@@ -123,9 +128,12 @@ class PlantServer:
         self.ticks += 1
 
     def write_log(self) -> None:
-        """Hand the tick's frames to the recorder, after they went out: formatting a
-        log line costs ~5 us per frame and a flush to disk far more, and neither must
-        delay the plant's frames."""
+        """Hand the tick's frames to the recorder (and the plant's state to the trace),
+        after they went out: formatting a log line costs ~5 us per frame and a flush
+        to disk far more, and neither must delay the plant's frames."""
+        if self.trace is not None and self._tick_wall:
+            self.trace.record(self._tick_wall, self.plant.y, self.plant.u)
+            self._tick_wall = 0.0
         if self.recorder is None:
             return
         for msg in self._to_log:

@@ -3,6 +3,10 @@
 The scenario is TOML: ``[driver]`` tables of piecewise-linear inputs over time,
 like ``amt-hil simulate``'s: accelerator, brake (%), grade (%), drive_mode (0/1),
 and ``upshifts = [t1, t2, ...]`` / ``downshifts = [...]`` paddle pulls in s.
+
+Without a scenario, ``--paddle up|down`` is the driver of ``amt-hil shift``
+(:mod:`ecu_tcu.driver`): ``--pedal`` held, one paddle pull when the plant's engine
+speed (from its frames) reaches ``--shift-rpm``, timed from the plant's first frame.
 """
 
 from __future__ import annotations
@@ -11,10 +15,12 @@ import argparse
 
 import numpy as np
 
+from ecu_tcu.driver import PaddleDriver
 from ecu_tcu.nodes import DriverNode
 from hil.commands.node_common import add_bus_options, run_node
 from plant.errors import ParameterError
 from plant.params import parse_toml, read_text_file
+from plant.units import RPM
 
 TABLES = ("accelerator", "brake", "grade", "drive_mode")
 
@@ -22,7 +28,12 @@ TABLES = ("accelerator", "brake", "grade", "drive_mode")
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("driver", help="send driver inputs from a scenario file",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scenario", help="driver scenario (TOML)")
+    p.add_argument("scenario", nargs="?", default=None, help="driver scenario (TOML)")
+    p.add_argument("--paddle", choices=("up", "down"), default=None,
+                   help="no scenario: one paddle pull at --shift-rpm")
+    p.add_argument("--pedal", type=float, default=100.0, help="with --paddle: pedal, %% [100]")
+    p.add_argument("--shift-rpm", type=float, default=6800.0,
+                   help="with --paddle: engine speed of the upshift pull [6800]")
     add_bus_options(p)
     p.set_defaults(func=run)
 
@@ -64,7 +75,31 @@ def load_driver_scenario(path: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    inputs = load_driver_scenario(args.scenario)
-    node, n = run_node(args, lambda bus, codec, e2e: DriverNode(bus, codec, e2e, inputs))
+    if (args.scenario is None) == (args.paddle is None):
+        raise ParameterError("command line", "scenario", "give a scenario file or --paddle, "
+                             "not both")
+    if args.scenario is not None:
+        inputs = load_driver_scenario(args.scenario)
+        node, n = run_node(args, lambda bus, codec, e2e: DriverNode(bus, codec, e2e, inputs))
+    else:
+        node, n = run_node(args, _paddle_node(args))
     print(f"driver: {n} ticks")
     return 0
+
+
+def _paddle_node(args: argparse.Namespace):
+    if not 0.0 <= args.pedal <= 100.0:
+        raise ParameterError("command line", "--pedal", f"value {args.pedal} out of range "
+                             "[0, 100]")
+    paddle = PaddleDriver(args.paddle == "up", args.pedal / 100.0, args.shift_rpm * RPM)
+    start = {}
+
+    def make(bus, codec, e2e):
+        def inputs(now: float) -> dict[str, float]:
+            if "PLANT_Fast" not in node.last_rx:       # no plant yet: pedal, no paddle
+                return paddle.inputs(-1.0, 0.0)
+            t0 = start.setdefault("t0", node.last_rx["PLANT_Fast"])
+            return paddle.inputs(now - t0, node.get("PLANT_Fast", "EngineSpeed"))
+        node = DriverNode(bus, codec, e2e, inputs, listens=("PLANT_Fast",))
+        return node
+    return make

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from hil.bus import bus_config, open_bus
+from hil.bus import add_bus_kwargs_option, bus_config, open_bus
 from hil.e2e import load_e2e
 from hil.mapping import load_contract
 from hil.paths import default_e2e
@@ -14,6 +14,7 @@ def add_bus_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--interface", default=None, help="python-can interface [python-can config]")
     p.add_argument("--channel", default=None, help="channel [python-can config]")
     p.add_argument("--fd", action=argparse.BooleanOptionalAction, default=True)
+    add_bus_kwargs_option(p)
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument("--params", default=None, help="plant parameter file (the controllers' "
                    "calibration data) [built-in]")
@@ -23,7 +24,8 @@ def open_node_bus(args: argparse.Namespace):
     """(bus, DBC codec, E2E configs) for a node."""
     contract = load_contract()
     e2e = load_e2e(default_e2e(), contract.codec.db)
-    bus = open_bus(**bus_config(args.interface, args.channel, args.fd))
+    bus = open_bus(**bus_config(args.interface, args.channel, args.fd,
+                                extra=dict(args.bus_kwargs)))
     return bus, contract.codec, e2e
 
 

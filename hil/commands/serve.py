@@ -15,10 +15,11 @@ import logging
 import signal
 import sys
 
-from hil.bus import bus_config, open_bus
+from hil.bus import add_bus_kwargs_option, bus_config, open_bus
 from hil.clock import RealTimeClock, VirtualClock, try_realtime_priority
 from hil.errors import HilError
 from hil.mapping import load_contract
+from hil.plant_trace import PlantTrace
 from hil.server import PlantServer, ServerConfig
 from plant.params import load_params
 from plant.plant import OperatingPoint, Plant
@@ -37,12 +38,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="open the bus for CAN FD (the shipped DBC needs it) [on]")
     p.add_argument("--bitrate", type=int, default=None, help="nominal bit rate, bit/s")
     p.add_argument("--data-bitrate", type=int, default=None, help="CAN FD data bit rate, bit/s")
+    add_bus_kwargs_option(p)
     p.add_argument("--params", default=None, help="plant parameter file [built-in]")
     p.add_argument("--dbc", default=None, help="DBC file [dbc/powertrain.dbc]")
     p.add_argument("--mapping", default=None, help="plant<->DBC mapping TOML [built-in]")
     p.add_argument("--e2e", default=None, help="E2E sidecar [<dbc stem>.e2e.toml if present]")
     p.add_argument("--log", default=None, metavar="FILE",
                    help="log every frame: .log (candump), .asc or .blf")
+    p.add_argument("--trace", default=None, metavar="FILE.npz",
+                   help="also keep every tick's plant outputs and applied inputs, written "
+                        "here at the end (hil/plant_trace.py)")
     p.add_argument("--log-max-bytes", type=int, default=None, help="rotate the log at this size")
     p.add_argument("--log-retention", type=int, default=None, help="keep this many rotated logs")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
@@ -77,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     plant = Plant(load_params(args.params))
     plant.initialize(_operating_point(args))
     bus = open_bus(**bus_config(args.interface, args.channel, args.fd, args.bitrate,
-                                args.data_bitrate))
+                                args.data_bitrate, dict(args.bus_kwargs)))
     recorder = None
     if args.log:
         recorder = Recorder(args.log, max_bytes=args.log_max_bytes,
@@ -85,8 +90,9 @@ def run(args: argparse.Namespace) -> int:
     clock = VirtualClock(plant.tick) if args.lockstep else RealTimeClock(plant.tick)
     if not args.lockstep:
         try_realtime_priority(args.realtime_priority, set(args.cpu) if args.cpu else None)
+    trace = PlantTrace() if args.trace else None
     server = PlantServer(plant, bus, contract, clock, recorder,
-                         ServerConfig(max_overruns=args.max_overruns))
+                         ServerConfig(max_overruns=args.max_overruns), trace)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: server.stop())
     print(f"serving on {bus.channel_info} ({'lockstep' if args.lockstep else 'real time'}),"
@@ -101,6 +107,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if recorder is not None:
             recorder.close()
+        if trace is not None:
+            trace.save(args.trace)
         bus.shutdown()
     summary = server.summary()
     print(json.dumps(summary, indent=2))

@@ -1,7 +1,10 @@
 """``amt-hil shift``: one upshift (or downshift) of plant + ECU + TCU + driver.
 
 By default all four nodes run in one process on python-can's virtual bus in
-lockstep (fast, deterministic). DIR receives the candump log of the whole bus
+lockstep (fast, deterministic). With ``--realtime`` each is its own process in
+wall-clock time on the bus given by ``--interface``/``--channel``/``--bus-kwargs``
+(:mod:`ecu_tcu.wallclock`), e.g. udp_multicast on one machine or socketcan on a
+rig. DIR receives the candump log of the whole bus
 (``bus.log``), the decoded signal traces (``traces.csv``), the KPIs (``kpi.json``)
 and the overview plot in the layout of thesis Fig. 36 (``shift.png``); the KPI
 table is printed.
@@ -20,6 +23,7 @@ import numpy as np
 from ecu_tcu.kpi import ShiftTrace, shift_kpis
 from ecu_tcu.strategies import PHASES, STRATEGIES, ShiftCalibration
 from ecu_tcu.system import SystemResult, run_shift
+from hil.bus import add_bus_kwargs_option, bus_config
 from plant import signals as S
 from plant.errors import ParameterError
 from plant.params import load_params
@@ -54,6 +58,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the driver pulls the paddle at this engine speed, rpm [6800]")
     p.add_argument("--params", default=None, help="plant parameter file [built-in]")
     p.add_argument("--out", default="out/shift", help="output directory [out/shift]")
+    p.add_argument("--realtime", action="store_true",
+                   help="four processes in wall-clock time on --interface/--channel")
+    p.add_argument("--interface", default=None, help="with --realtime: python-can interface "
+                   "(udp_multicast, socketcan, ...) [python-can config]")
+    p.add_argument("--channel", default=None, help="with --realtime: channel [python-can config]")
+    add_bus_kwargs_option(p)
     p.set_defaults(func=run)
 
 
@@ -77,18 +87,48 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError("command line", "--to", "shifts go one gear up or down")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    res = run_shift(args.gear_from, args.gear_to, args.strategy, args.pedal / 100.0, params,
-                    calibration(args), start_rpm=args.start_rpm, shift_rpm=args.shift_rpm,
-                    log_path=out / "bus.log")
+    cal = calibration(args)
+    if args.realtime:
+        res = _run_realtime(args, out, cal)
+    else:
+        res = run_shift(args.gear_from, args.gear_to, args.strategy, args.pedal / 100.0,
+                        params, cal, start_rpm=args.start_rpm, shift_rpm=args.shift_rpm,
+                        log_path=out / "bus.log")
     kpis = kpis_of(res, args.gear_from, args.gear_to)
     write_outputs(out, res, kpis)
     print(kpi_table({f"{args.strategy} {args.gear_from}->{args.gear_to}": kpis}))
-    print(f"lockstep: {res.t[-1] + 1e-3:.2f} s simulated in {res.wall_time:.2f} s wall time "
-          f"({(res.t[-1] + 1e-3) / res.wall_time:.1f}x real time)")
+    sim = res.t[-1] + 1e-3
+    if args.realtime:
+        srv = res.server_summary
+        print(f"wall clock, 4 processes: {sim:.2f} s in real time; plant server "
+              f"{srv.get('overruns', 0)} overruns, worst lateness "
+              f"{srv.get('worst_lateness_ms', float('nan')):.2f} ms, "
+              f"{srv.get('counts', {}).get('rx_frames', 0)} frames in")
+    else:
+        print(f"lockstep: {sim:.2f} s simulated in {res.wall_time:.2f} s wall time "
+              f"({sim / res.wall_time:.1f}x real time)")
     if res.fault:
         print(f"shift aborted: {res.fault}")
     print(f"-> {out / 'shift.png'}, {out / 'kpi.json'}, {out / 'traces.csv'}, {out / 'bus.log'}")
     return 0 if not res.fault else 1
+
+
+def _run_realtime(args: argparse.Namespace, out: Path, cal: ShiftCalibration) -> SystemResult:
+    from ecu_tcu.wallclock import run_shift_realtime
+
+    cfg = bus_config(args.interface, args.channel, True, extra=dict(args.bus_kwargs))
+    if cfg.get("interface") == "virtual":
+        raise ParameterError("command line", "--interface", "virtual is in-process only; "
+                             "--realtime needs a bus between processes (udp_multicast, "
+                             "socketcan, ...)")
+    bus_args = [a for k in ("interface", "channel") if args.__dict__[k]
+                for a in (f"--{k}", args.__dict__[k])]
+    if args.bus_kwargs:
+        bus_args += ["--bus-kwargs", *(f"{k}={v}" for k, v in args.bus_kwargs)]
+    opening = cal.clutch_opening if args.clutch_opening is not None else None
+    return run_shift_realtime(args.gear_from, args.gear_to, out, bus_args, cfg, args.strategy,
+                              args.pedal / 100.0, opening, args.start_rpm, args.shift_rpm,
+                              params_path=args.params)
 
 
 def kpis_of(res: SystemResult, gear_from: int, gear_to: int) -> dict:

@@ -18,12 +18,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_bus_options(p)
     p.add_argument("--strategy", choices=STRATEGIES, default="conventional")
     p.add_argument("--no-auto", action="store_true", help="paddle shifts only")
+    p.add_argument("--clutch-opening", type=float, default=None,
+                   help="partial-clutch: clutch opening at the synchronizer, %% [100]")
     p.add_argument("--history", default=None, help="write the shift history (JSON) here")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    tcu = Tcu(load_params(args.params), args.strategy, auto_shift=not args.no_auto)
+    from hil.commands.shift import calibration
+
+    tcu = Tcu(load_params(args.params), args.strategy, calibration(args),
+              auto_shift=not args.no_auto)
     node, n = run_node(args, lambda bus, codec, e2e: TcuNode(bus, codec, e2e, tcu))
     if args.history:
         with open(args.history, "w", encoding="utf-8") as fh:

@@ -63,3 +63,27 @@ def test_four_processes_complete_an_upshift(tmp_path, udp_group):
     assert h["gear"] == 2 and not h["fault"]
     gears = {m.data[20] & 0x0F for m in can.LogReader(str(log)) if m.arbitration_id == 0x280}
     assert {1, 2} <= gears
+
+
+def test_shift_realtime_matches_the_lockstep_shift(tmp_path, udp_group):
+    """`amt-hil shift --realtime`: plant, ECU, TCU and driver as four processes on
+    udp_multicast give the lockstep run's shift: gear in, no abort, the TCU's phases
+    from the bus log, and a shift time within 30 ms of lockstep's (the bus adds up to
+    a tick of delay per hop and the paddle falls on another tick)."""
+    from ecu_tcu.system import run_shift
+    from hil.commands.shift import kpis_of
+
+    out = tmp_path / "rt"
+    res = subprocess.run(_cli("shift", "--from", "2", "--to", "3", "--strategy",
+                              "partial-clutch", "--realtime", "--interface", "udp_multicast",
+                              "--channel", udp_group.channel, "--bus-kwargs",
+                              f"port={udp_group.port}", "--out", str(out)),
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    k = json.loads((out / "kpi.json").read_text())
+    assert not k["aborted"] and not k["warnings"], k
+    for name in ("torque_down", "gear_out", "sync", "clutch_in"):
+        assert k[f"phase_{name}_s"] > 0.0, name
+    lock = kpis_of(run_shift(2, 3, "partial-clutch"), 2, 3)
+    assert abs(k["shift_time_s"] - lock["shift_time_s"]) < 0.03
+    assert (out / "bus.log").stat().st_size > 0 and (out / "shift.png").exists()

@@ -44,3 +44,29 @@ def test_driver_drains_its_queue_so_senders_never_drop_frames_to_it():
     finally:
         driver_bus.shutdown()
         other.shutdown()
+
+
+def test_paddle_driver_pulls_at_shift_speed_within_its_window():
+    """Upshift paddle: not before t_min even above shift speed, at shift speed after
+    it, at t_max at the latest; held for PADDLE_HOLD, then released; downshift at
+    t_down."""
+    from ecu_tcu.driver import PADDLE_HOLD, PaddleDriver
+
+    early = PaddleDriver(True, 1.0, 700.0)
+    assert early.inputs(0.1, 800.0)["ShiftRequest"] == 0
+    assert early.inputs(0.25, 800.0)["ShiftRequest"] == 1 and early.t_request == 0.25
+    assert early.inputs(0.25 + PADDLE_HOLD - 1e-6, 0.0)["ShiftRequest"] == 1
+    assert early.inputs(0.25 + PADDLE_HOLD, 0.0)["ShiftRequest"] == 0
+    slow = PaddleDriver(True, 0.5, 700.0)
+    assert slow.inputs(0.3, 600.0)["ShiftRequest"] == 0
+    assert slow.inputs(0.4, 600.0)["ShiftRequest"] == 1 and slow.t_request == 0.4
+    assert slow.inputs(0.4, 600.0)["AcceleratorPedal"] == 0.5
+    down = PaddleDriver(False, 0.2, 700.0)
+    assert down.inputs(0.2, 0.0)["ShiftRequest"] == 2
+
+
+def test_driver_command_needs_a_scenario_or_a_paddle(capsys):
+    from hil.cli import main
+
+    assert main(["driver", "--interface", "virtual", "--channel", "x"]) == 2
+    assert "scenario" in capsys.readouterr().err

@@ -167,7 +167,7 @@ def test_dbc_info_prints_the_table_and_the_total(capsys):
     assert main(["dbc-info"]) == 0
     out = capsys.readouterr().out.splitlines()
     row = next(line for line in out if line.startswith("0x100"))
-    assert row.split() == ["0x100", "TCU_Valves", "TCU", "24", "(12)", "FD+BRS", "1", "12",
+    assert row.split() == ["0x100", "TCU_Valves", "TCU", "24", "(12)", "FD+BRS", "1", "14",
                            "yes", "121.8", "12.18"]
     assert out[-1] == ("total bus load: 39.28 % (9 periodic messages, worst-case bit "
                        "stuffing); <= 50 %: yes")

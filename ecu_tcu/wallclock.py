@@ -1,0 +1,148 @@
+"""One shift with plant, ECU, TCU and driver as four processes on a real bus.
+
+``amt-hil shift --realtime`` runs the same shift as :func:`ecu_tcu.system.run_shift`,
+but each node is its own ``amt-hil`` process in wall-clock time on the bus you name
+(udp_multicast here, socketcan or a real interface on a rig): any of them could be
+a real unit. The controllers and the driver start first and wait for the plant's
+frames; the plant server then runs the shift window and writes the bus log and its
+per-tick trace (:mod:`hil.plant_trace`); the others are stopped after it.
+
+The result is a :class:`ecu_tcu.system.SystemResult` like the lockstep one: plant
+outputs and the applied ECU/TCU demands from the plant's trace, the TCU phase per
+tick from its ``ShiftPhase`` signal in the log, the paddle time from the driver's
+``ShiftRequest`` in the log (log timestamps and the trace share the wall clock).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+
+from ecu_tcu.system import SystemResult, shift_speed_start
+from hil.errors import HilError
+from hil.mapping import load_contract
+from hil.plant_trace import load_trace
+from plant.params import load_params
+from plant.units import UNITS
+
+START_TIMEOUT = 60.0        # s for the nodes' start-up (imports, JIT cache)
+NODES = ("ECU_Control", "TCU_Valves", "DRIVER_Inputs")   # a frame of each: all are up
+ECU_COLUMNS = ("throttle", "ignition_retard", "ignition_cut", "emotor_demand")
+
+
+class WallClockRunError(HilError, RuntimeError):
+    """A node process failed or did not come up."""
+
+
+def run_shift_realtime(gear_from: int, gear_to: int, out: Path, bus_args: list[str],
+                       probe_config: dict, strategy: str = "conventional",
+                       pedal: float = 1.0, clutch_opening: float | None = None,
+                       start_rpm: float = 5500.0, shift_rpm: float = 6800.0,
+                       duration: float = 1.3, params_path: str | None = None) -> SystemResult:
+    """Run the four processes; bus_args: the nodes' bus options (``--interface``,
+    ``--channel``, ``--bus-kwargs``); probe_config: the same as ``can.Bus`` kwargs."""
+    params = load_params(params_path)
+    common = [*bus_args] + (["--params", params_path] if params_path else [])
+    v0 = shift_speed_start(params, gear_from, start_rpm) / UNITS["km/h"][1]
+    tcu_args = ["tcu", *common, "--strategy", strategy, "--no-auto", "--history",
+                str(out / "tcu.json")]
+    if clutch_opening is not None:
+        tcu_args += ["--clutch-opening", str(100.0 * clutch_opening)]
+    nodes = [_start(["ecu", *common]), _start(tcu_args),
+             _start(["driver", *common, "--paddle", "up" if gear_to > gear_from else "down",
+                     "--pedal", str(100.0 * pedal), "--shift-rpm", str(shift_rpm)])]
+    server = None
+    start = time.perf_counter()
+    try:
+        _wait_for(NODES, probe_config, nodes)
+        start = time.perf_counter()
+        server = _start(["serve", *common, "--gear", str(gear_from), "--speed", f"{v0:.6f}",
+                         "--duration", str(duration), "--log", str(out / "bus.log"),
+                         "--trace", str(out / "trace.npz"),
+                         "--summary-json", str(out / "server.json")])
+        _, err = server.communicate(timeout=duration + START_TIMEOUT)
+        if server.returncode != 0:
+            raise WallClockRunError(f"plant server failed ({server.returncode}): {err[-2000:]}")
+    finally:
+        wall = time.perf_counter() - start
+        for p in nodes + ([server] if server else []):
+            _stop(p)
+    return _result(out, wall, params.plant.tick)
+
+
+def _start(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "hil.cli", *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _stop(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def _wait_for(names: tuple[str, ...], probe_config: dict, procs: list[subprocess.Popen]) -> None:
+    """Until a frame of each message was seen on the bus (or a node died)."""
+    codec = load_contract().codec
+    want = {codec.by_name[n].frame_id for n in names}
+    deadline = time.monotonic() + START_TIMEOUT
+    with can.Bus(**probe_config) as probe:
+        while want:
+            for p in procs:
+                if p.poll() is not None:
+                    raise WallClockRunError(f"{p.args[3]} exited ({p.returncode}) during "
+                                            f"start-up: {p.stderr.read()[-2000:]}")
+            if time.monotonic() > deadline:
+                raise WallClockRunError(f"no frames of {sorted(want)} within {START_TIMEOUT} s")
+            msg = probe.recv(timeout=0.2)
+            if msg is not None:
+                want.discard(msg.arbitration_id)
+
+
+def _result(out: Path, wall: float, tick: float) -> SystemResult:
+    tr = load_trace(out / "trace.npz")
+    if len(tr["wall"]) < 2:
+        raise WallClockRunError(f"{out / 'trace.npz'}: the plant ran {len(tr['wall'])} ticks")
+    inputs = {str(n): tr["inputs"][:, i] for i, n in enumerate(tr["input_names"])}
+    t = np.arange(len(tr["wall"])) * tick          # tick start, as in lockstep results
+    phase, t_request = _from_log(out / "bus.log", tr["wall"], t)
+    tcu = json.loads((out / "tcu.json").read_text()) if (out / "tcu.json").exists() else {}
+    server = json.loads((out / "server.json").read_text())
+    return SystemResult(t=t, outputs=tr["outputs"], phase=phase,
+                        ecu=np.column_stack([inputs[c] for c in ECU_COLUMNS]),
+                        clutch_demand=inputs["clutch_demand"],
+                        history=tcu.get("history", []), fault=tcu.get("fault") or "",
+                        t_request=t_request, wall_time=wall, server_summary=server)
+
+
+def _from_log(log: Path, wall: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, float]:
+    """TCU phase per tick and the paddle time (plant time), from the bus log."""
+    codec = load_contract().codec
+    valves, driver = codec.by_name["TCU_Valves"], codec.by_name["DRIVER_Inputs"]
+    i_phase = valves.index["ShiftPhase"]
+    i_req = driver.index["ShiftRequest"]
+    stamps, phases, t_request = [], [], float("inf")
+    for msg in can.LogReader(str(log)):
+        if msg.arbitration_id == valves.frame_id and len(msg.data) == valves.length:
+            stamps.append(msg.timestamp)
+            phases.append(int(valves.decode(bytes(msg.data))[i_phase]))
+        elif (msg.arbitration_id == driver.frame_id and t_request == float("inf")
+              and len(msg.data) == driver.length
+              and driver.decode(bytes(msg.data))[i_req] != 0):
+            t_request = float(np.interp(msg.timestamp, wall, t))
+    if not stamps:
+        raise WallClockRunError(f"{log}: no TCU_Valves frames logged")
+    k = np.searchsorted(np.asarray(stamps), wall, side="right") - 1
+    phase = np.where(k >= 0, np.asarray(phases)[np.maximum(k, 0)], 0)
+    return phase, t_request
