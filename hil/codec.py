@@ -20,6 +20,8 @@ from pathlib import Path
 
 import cantools
 from cantools.database.can import Database, Message
+from cantools.database.conversion import (IdentityConversion, LinearConversion,
+                                          LinearIntegerConversion, NamedSignalConversion)
 
 from hil.errors import ConfigError
 
@@ -60,6 +62,9 @@ class MessageCodec:
         self._layout = [(s.start, (1 << s.length) - 1, s.is_signed, s.length,
                          s.conversion.numeric_scaled_to_raw, s.conversion.raw_to_scaled)
                         for s in self.signals]
+        self.linear = self.fast and all(_is_linear(s.conversion) for s in self.signals)
+        self._lin = [(s.start, (1 << s.length) - 1, s.is_signed, s.length,
+                      s.conversion.offset, s.conversion.scale) for s in self.signals]
 
     def encode(self, values: Sequence[float]) -> bytes:
         """Payload from physical values (one per signal, DBC units and range)."""
@@ -67,6 +72,10 @@ class MessageCodec:
             return self.message.encode(dict(zip(self.names, values)), scaling=True,
                                        strict=False, padding=False)
         word = 0
+        if self.linear:
+            for (start, mask, _signed, _n, off, sc), v in zip(self._lin, values):
+                word |= (round((v - off) / sc) & mask) << start
+            return word.to_bytes(self.length, "little")
         for (start, mask, _signed, _n, to_raw, _), v in zip(self._layout, values):
             word |= (int(to_raw(v)) & mask) << start      # & mask: two's complement
         return word.to_bytes(self.length, "little")
@@ -78,12 +87,26 @@ class MessageCodec:
             return [d[n] for n in self.names]
         word = int.from_bytes(data, "little")
         out = []
+        if self.linear:
+            for start, mask, signed, n, off, sc in self._lin:
+                raw = (word >> start) & mask
+                if signed and raw >> (n - 1):
+                    raw -= 1 << n
+                out.append(raw * sc + off)
+            return out
         for start, mask, signed, n, _, to_phys in self._layout:
             raw = (word >> start) & mask
             if signed and raw >> (n - 1):
                 raw -= 1 << n
             out.append(to_phys(raw, False))
         return out
+
+
+def _is_linear(conv) -> bool:
+    """cantools conversions whose formulas the inlined loop repeats exactly."""
+    if isinstance(conv, NamedSignalConversion):
+        conv = getattr(conv, "_conversion", None)   # cantools delegates numbers to it
+    return type(conv) in (LinearConversion, LinearIntegerConversion, IdentityConversion)
 
 
 class DbcCodec:

@@ -5,7 +5,9 @@ receiver, so a receiver in another thread may change its copy. That costs ~6 us
 per copy; a lockstep shift (plant server, ECU, TCU, driver on one channel: three
 receivers per frame) spent a fifth of its time copying. In one thread, with
 receivers that only read frames (ours never change a received message), one copy
-per send, shared by every receiver, is equivalent.
+per send, shared by every receiver, is equivalent. For the same reason its receive
+queue is a plain deque instead of a locked ``queue.Queue``, and ``recv`` never
+waits: in one thread nothing can arrive while it would.
 
 It joins the same channel registry as :class:`VirtualBus`: plain virtual buses on
 the channel (a logger, a test's client) receive its frames and it receives theirs.
@@ -16,13 +18,49 @@ from __future__ import annotations
 import copy
 import queue
 import time
+from collections import deque
 
 import can
-from can.interfaces.virtual import VirtualBus
+from can.interfaces.virtual import VirtualBus, channels_lock
+
+
+class _Deque:
+    """The part of ``queue.Queue`` that virtual buses use (put, get, qsize), unlocked
+    and never blocking (deque appends and pops are atomic under the GIL)."""
+
+    def __init__(self, maxsize: int) -> None:
+        self.items: deque = deque()
+        self.maxsize = maxsize
+
+    def put(self, item, block: bool = True, timeout: float | None = None) -> None:
+        if 0 < self.maxsize <= len(self.items):
+            raise queue.Full
+        self.items.append(item)
+
+    def get(self, block: bool = True, timeout: float | None = None):
+        try:
+            return self.items.popleft()
+        except IndexError:
+            raise queue.Empty from None
+
+    def qsize(self) -> int:
+        return len(self.items)
 
 
 class LockstepVirtualBus(VirtualBus):
     """A :class:`VirtualBus` whose ``send`` hands all receivers one shared frame."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        with channels_lock:                  # swap our Queue for the unlocked one
+            fast = _Deque(self.queue.maxsize)
+            self.channel[self.channel.index(self.queue)] = fast
+            self.queue = fast
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        self._check_if_open()
+        items = self.queue.items
+        return (items.popleft() if items else None), False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
