@@ -86,6 +86,11 @@ Demands (all effective crank torque, N*m):
 * Sport-mode torque fill: in sport mode the motor also fills the positive gap
   between the driver's demand and what the charge gives (turbo lag after a tip-in or
   after a shift). Comfort mode never uses the motor while driving.
+* Traction control (not in the thesis; what a 463 kW rear-drive car's ECU has):
+  the slip of the faster rear wheel from the plant's 10 ms wheel and vehicle speeds
+  is held at 8 % by a PI whose output caps the crank torque like a TCU limit (spark,
+  cut, motor; never below 0 N*m). Without it, full pedal spins the rear tyres at
+  ~40 % in 1st and ~30 % in 2nd gear, and the shift KPIs would judge wheelspin.
 
 Estimates: ``torque_estimate`` is the model's cycle-mean effective torque: per firing
 the (180 deg delayed) charge torque x retard efficiency, zero for a cut firing (the
@@ -117,6 +122,8 @@ cut_request        0                                    0..n_cyl, rounded
 emotor_request     0                                    -1..1
 speed_target       last valid value (initially w_avg)   0..rev limit
 air_path           0 (keep the throttle)                0 or 1, else 0
+wheel_speed        NaN: traction control off            -
+vehicle_speed      NaN: traction control off            -
 =================  ==================================  ===========================
 
 Should an internal state ever become non-finite, the controller resets itself and
@@ -163,6 +170,8 @@ class EcuInputs:
     emotor_request: float = 0.0   # -1..1 of the available motor torque (added)
     speed_target: float = 0.0     # rad/s engine speed to reach and hold (2)
     air_path: int = 0             # 1: reduce through the throttle too (1, 2)
+    wheel_speed: float = math.nan  # rad/s, the faster driven (rear) wheel
+    vehicle_speed: float = math.nan  # m/s
 
 
 @dataclass
@@ -208,6 +217,11 @@ class EcuCalibration:
     eturbo_on: float = 0.90               # on below this fraction of the turbo target
     eturbo_off: float = 0.97              # off again above this
     sport_fill: bool = True               # motor fills turbo lag in sport mode
+    tc_enabled: bool = True               # traction control on the driven wheels
+    tc_slip_target: float = 0.08          # 1, slip the traction control holds
+    tc_kp: float = 5000.0                 # N*m per unit slip (loop ~30 rad/s, see _traction)
+    tc_ki: float = 20000.0                # N*m/s per unit slip
+    tc_v_min: float = 3.0                 # m/s, slip reference speed floor
 
 
 def _finite(x: object, fallback: float) -> float:
@@ -251,6 +265,7 @@ class Ecu:
         # inertia the speed controllers act on: crank + reflected rotor + clutch primary
         self.inertia = float(self._p[E.P_J]) + self.params.clutch.primary_inertia
         self.rev_limit = float(self._p[E.P_WREV])
+        self.wheel_radius = self.params.vehicle.wheel_radius
         c = self.cal
         self.idle_kp = 2.0 * c.idle_damping * c.idle_bandwidth * self.inertia
         self.idle_ki = c.idle_bandwidth ** 2 * self.inertia
@@ -283,6 +298,7 @@ class Ecu:
         self._w_f_prev = math.nan
         self._speed_i = 0.0
         self._hold_timer = 0.0
+        self._tc_red = 0.0          # traction control: integral torque reduction, N*m
         self._eturbo = False
         self._cmd = EcuOutputs()
         self.diagnostics: dict[str, float] = {}
@@ -432,6 +448,8 @@ class Ecu:
             "em_req": _clip(_finite(inp.emotor_request, 0.0), -1.0, 1.0),
             "target": tgt,
             "air": 1 if _finite(inp.air_path, 0.0) == 1.0 else 0,
+            "w_wheel": _finite(inp.wheel_speed, math.nan),
+            "v": _finite(inp.vehicle_speed, math.nan),
         }
 
     # ------------------------------------------------------------ the models
@@ -500,6 +518,32 @@ class Ecu:
             s += self._w_ring[(self._w_k - j) % SPEED_RING]
         return s / n
 
+    def _traction(self, x: dict[str, float], t_unl: float, iv: int) -> float:
+        """Traction control: crank torque cap (N*m; inf while the wheels grip).
+
+        Slip of the faster driven wheel ``(omega_w r - v) / max(|v|, v_min)``; above
+        ``tc_slip_target`` a PI reduces the torque (proportional on the excess only,
+        the integral also winds back down once below), the cap acting like a TCU
+        torque limit: spark first, then cut, then motor. Loop: a torque excess dT
+        makes slip grow at r dT / (v i J) per second, ~0.006/(N*m s) in any gear at
+        shift speeds (v i is nearly constant), so Kp = 5000 N*m puts the crossover at
+        ~30 rad/s, below the 10 ms wheel-speed frames' phase loss. Off during speed
+        matching (clutch open or slipping) and without wheel-speed frames.
+        """
+        c = self.cal
+        v, w = x["v"], x["w_wheel"]
+        if not c.tc_enabled or iv == 2 or math.isnan(v) or math.isnan(w):
+            self._tc_red = 0.0
+            return math.inf
+        slip = (w * self.wheel_radius - v) / max(abs(v), c.tc_v_min)
+        e = slip - c.tc_slip_target
+        if e > 0.0 or self._tc_red > 0.0:
+            self._tc_red = _clip(self._tc_red + c.tc_ki * e * self.dt, 0.0, max(t_unl, 0.0))
+        reduction = self._tc_red + c.tc_kp * max(e, 0.0)
+        if reduction <= 0.0:
+            return math.inf
+        return max(t_unl - reduction, 0.0)   # it cuts drive, it never brakes the engine
+
     # ------------------------------------------------------------------ step
     def step(self, inp: EcuInputs) -> EcuOutputs:
         """One control period: read ``inp``, return the commands and estimates."""
@@ -562,12 +606,18 @@ class Ecu:
         retard_req = x["retard_req"] if iv else 0.0
         cut_req = x["cut_req"] if iv else 0.0
 
+        # --- traction control caps the torque like a TCU limit (outside speed matching)
+        limit = x["limit"] if iv == 1 else math.inf      # inf: none received yet
+        t_tc = self._traction(x, t_unl, iv)
+        mode_iv = 1 if (iv == 1 or t_tc < t_unl) and iv != 2 else iv
+        limit = min(limit, t_tc)
+
         # --- mode: total target, combustion target, air-path target, motor policy
         active = False
         wastegate = 0.0
-        if iv == 1:
-            t_tot = min(t_unl, x["limit"])      # limit inf: none received yet
-            active = x["limit"] < t_unl
+        if mode_iv == 1:
+            t_tot = min(t_unl, limit)
+            active = limit < t_unl
             t_comb = t_tot - max(t_req, 0.0)
             t_air = t_unl
             # absorb what combustion cannot take away; fill turbo lag only when the
@@ -607,7 +657,7 @@ class Ecu:
             self._speed_i = 0.0
 
         # --- throttle hold rule: a deep reduction held for long closes the throttle
-        if iv in (1, 2) and t_unl > c.hold_min_torque and t_reduced < c.hold_ratio * t_unl:
+        if mode_iv in (1, 2) and t_unl > c.hold_min_torque and t_reduced < c.hold_ratio * t_unl:
             self._hold_timer += dt
         else:
             self._hold_timer = 0.0
@@ -668,7 +718,7 @@ class Ecu:
             "total_demand": t_tot, "combustion_target": t_comb, "air_target": t_air,
             "charge": charge, "combustion_level": level, "speed_filtered": w_f,
             "idle_integrator": self._idle_i, "speed_integrator": self._speed_i,
-            "hold_timer": self._hold_timer,
+            "hold_timer": self._hold_timer, "traction_reduction": self._tc_red,
         }
         return EcuOutputs(
             throttle=_clip(throttle, 0.0, 1.0),

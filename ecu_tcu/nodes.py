@@ -107,7 +107,8 @@ def _to_si(mc: MessageCodec, values: list[float]) -> dict[str, float]:
 
 
 class EcuNode(ControllerNode):
-    LISTENS = ("PLANT_Fast", "PLANT_Hydraulics", "DRIVER_Inputs", "TCU_TorqueRequest")
+    LISTENS = ("PLANT_Fast", "PLANT_Hydraulics", "PLANT_Driveline", "DRIVER_Inputs",
+               "TCU_TorqueRequest")
     SENDS = ("ECU_Control", "ECU_TorqueEstimate")
 
     def __init__(self, bus, codec, e2e, ecu: Ecu, tick: float = 1e-3) -> None:
@@ -131,7 +132,8 @@ class EcuNode(ControllerNode):
             cut_request=g("TCU_TorqueRequest", "CutRequest"),
             emotor_request=g("TCU_TorqueRequest", "EmotorRequest") if tcu_ok else 0.0,
             speed_target=g("TCU_TorqueRequest", "SpeedTarget"),
-            air_path=int(g("TCU_TorqueRequest", "AirPathReduction")) if tcu_ok else 0)
+            air_path=int(g("TCU_TorqueRequest", "AirPathReduction")) if tcu_ok else 0,
+            **self._wheels(now))
         o = self.out = self.ecu.step(inp)
         self.send("ECU_Control", {"ThrottleDemand": o.throttle,
                                   "IgnitionRetard": o.ignition_retard,
@@ -145,6 +147,16 @@ class EcuNode(ControllerNode):
                 "EmotorTorqueEstimate": o.emotor_torque_estimate,
                 "MaxTorqueAvailable": o.max_torque_available,
                 "InterventionActive": float(o.intervention_active)}, now)
+
+
+    def _wheels(self, now: float) -> dict[str, float]:
+        """Driven-wheel and vehicle speed for the traction control (NaN when stale)."""
+        if not self.fresh("PLANT_Driveline", now):
+            return {}
+        g = self.get
+        return {"wheel_speed": max(g("PLANT_Driveline", "WheelSpeedRL"),
+                                   g("PLANT_Driveline", "WheelSpeedRR")),
+                "vehicle_speed": g("PLANT_Driveline", "VehicleSpeed")}
 
 
 class TcuNode(ControllerNode):

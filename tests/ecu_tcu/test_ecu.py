@@ -400,3 +400,70 @@ def test_speed_target_pulls_the_engine_down_with_the_motor(plant, params):
     assert r["motor"].min() < -250.0
     assert np.all(r["em"][t < 0.15] < -0.99)          # generating flat out on the way down
     assert np.all(r["throttle"] == 1.0)               # air and boost kept for the recovery
+
+
+def test_traction_control_law_and_its_limits(params):
+    """Pure ECU at 5000 rpm, full pedal, 20 m/s: slip 0.10 (target 0.08) for 100 ms
+    caps the torque at demand - (Ki e t + Kp e) = demand - (40 + 100) N*m exactly;
+    a slip below target or no wheel-speed frames (NaN) leaves the demand alone; a
+    huge slip caps at 0 N*m, never below (traction control does not brake)."""
+    w = 5000 * RPM
+    r_w = params.vehicle.wheel_radius
+
+    def drive(slip, n=100, v=20.0):
+        ecu = Ecu(params)
+        for _ in range(n):
+            out = ecu.step(steady(w, pedal=1.0, drive_mode=1, vehicle_speed=v,
+                                  wheel_speed=(1.0 + slip) * v / r_w))
+        return ecu, out
+
+    ecu, out = drive(0.10)
+    c, d = ecu.cal, ecu.diagnostics
+    e = 0.10 - c.tc_slip_target
+    assert d["traction_reduction"] == pytest.approx(c.tc_ki * e * 100 * 1e-3, rel=1e-6)
+    assert d["total_demand"] == pytest.approx(
+        d["driver_demand"] - c.tc_ki * e * 0.1 - c.tc_kp * e, abs=1e-6)
+    assert out.intervention_active
+    ecu, out = drive(0.05)
+    assert ecu.diagnostics["total_demand"] == ecu.diagnostics["driver_demand"]
+    assert not out.intervention_active
+    ecu, out = drive(math.nan)
+    assert ecu.diagnostics["total_demand"] == ecu.diagnostics["driver_demand"]
+    ecu, out = drive(2.0, n=300)
+    assert ecu.diagnostics["total_demand"] == 0.0
+
+
+@closed_loop
+@pytest.mark.parametrize("tc", [True, False])
+def test_traction_control_holds_the_slip_target_in_first_gear(plant, params, tc):
+    """1st gear, 60 km/h, full pedal, wheel and vehicle speed every 10 ms as on the
+    bus: with traction control the rear slip peaks below 0.25 and is back within
+    0.08 +- 0.02 from 0.4 s on (measured: peak 0.23, 0.081 at 0.6 s); without it the
+    wheels spin at more than 0.3 and stay above 0.15 (the tyre's force saturates, so
+    more torque only spins them)."""
+    from dataclasses import replace
+
+    from ecu_tcu.ecu import EcuCalibration
+
+    ecu = Ecu(params, calibration=replace(EcuCalibration(), tc_enabled=tc))
+    r_w = params.vehicle.wheel_radius
+    plant.initialize(OperatingPoint(gear=1, vehicle_speed=60 / 3.6, throttle=1.0))
+    slip, held = [], {}
+    for k in range(600):
+        y = plant.y
+        if k % 10 == 0:
+            held = {"wheel_speed": max(y[Y["wheel_speed_rl"]], y[Y["wheel_speed_rr"]]),
+                    "vehicle_speed": float(y[Y["vehicle_speed"]])}
+        out = ecu.step(EcuInputs(pedal=1.0, drive_mode=1, engaged_gear=1,
+                                 engine_speed=float(y[Y["engine_speed"]]),
+                                 engine_speed_avg=float(y[Y["engine_speed_avg"]]), **held))
+        plant.set_inputs(**{name: getattr(out, name) for name in ECU_TO_PLANT})
+        plant.step(1)
+        v = plant.output("vehicle_speed")
+        slip.append((plant.output("wheel_speed_rl") * r_w - v) / v)
+    slip = np.array(slip)
+    if tc:
+        assert slip.max() < 0.25
+        assert np.all(np.abs(slip[400:] - ecu.cal.tc_slip_target) < 0.02)
+    else:
+        assert slip.max() > 0.3 and slip[200:].min() > 0.15

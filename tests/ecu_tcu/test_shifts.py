@@ -83,7 +83,9 @@ def test_failed_synchronisation_aborts_to_the_safe_state():
 
 
 def test_lost_sensor_frames_abort_the_shift():
-    r = run_shift(2, 3, "conventional", fault_at=(0.30, "sensor"))
+    """The TCU stops hearing the plant 50 ms into the shift: it aborts."""
+    r = run_shift(2, 3, "conventional", fault_at=(0.45, "sensor"))
+    assert r.t_request <= 0.40
     assert r.fault == "plant sensor frames timed out"
 
 
