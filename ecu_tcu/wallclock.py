@@ -49,15 +49,17 @@ def run_shift_realtime(gear_from: int, gear_to: int, out: Path, bus_args: list[s
     """Run the four processes; bus_args: the nodes' bus options (``--interface``,
     ``--channel``, ``--bus-kwargs``); probe_config: the same as ``can.Bus`` kwargs."""
     params = load_params(params_path)
+    for stale in ("tcu.json", "trace.npz", "server.json", "bus.log"):
+        (out / stale).unlink(missing_ok=True)
     common = [*bus_args] + (["--params", params_path] if params_path else [])
     v0 = shift_speed_start(params, gear_from, start_rpm) / UNITS["km/h"][1]
     tcu_args = ["tcu", *common, "--strategy", strategy, "--no-auto", "--history",
                 str(out / "tcu.json")]
     if clutch_opening is not None:
         tcu_args += ["--clutch-opening", str(100.0 * clutch_opening)]
-    nodes = [_start(["ecu", *common]), _start(tcu_args),
+    nodes = [_start(["ecu", *common], out), _start(tcu_args, out),
              _start(["driver", *common, "--paddle", "up" if gear_to > gear_from else "down",
-                     "--pedal", str(100.0 * pedal), "--shift-rpm", str(shift_rpm)])]
+                     "--pedal", str(100.0 * pedal), "--shift-rpm", str(shift_rpm)], out)]
     server = None
     start = time.perf_counter()
     try:
@@ -66,10 +68,11 @@ def run_shift_realtime(gear_from: int, gear_to: int, out: Path, bus_args: list[s
         server = _start(["serve", *common, "--gear", str(gear_from), "--speed", f"{v0:.6f}",
                          "--duration", str(duration), "--log", str(out / "bus.log"),
                          "--trace", str(out / "trace.npz"),
-                         "--summary-json", str(out / "server.json")])
-        _, err = server.communicate(timeout=duration + START_TIMEOUT)
+                         "--summary-json", str(out / "server.json")], out)
+        server.wait(timeout=duration + START_TIMEOUT)
         if server.returncode != 0:
-            raise WallClockRunError(f"plant server failed ({server.returncode}): {err[-2000:]}")
+            raise WallClockRunError(f"plant server failed ({server.returncode}): "
+                                    f"{_tail(server)}")
     finally:
         wall = time.perf_counter() - start
         for p in nodes + ([server] if server else []):
@@ -77,9 +80,22 @@ def run_shift_realtime(gear_from: int, gear_to: int, out: Path, bus_args: list[s
     return _result(out, wall, params.plant.tick)
 
 
-def _start(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "hil.cli", *args], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+def _start(args: list[str], out: Path) -> subprocess.Popen:
+    """``amt-hil ARGS`` in its own process; its messages go to DIR/<command>.err (a
+    pipe nobody reads while it runs could fill and stall the node)."""
+    err = open(out / f"{args[0]}.err", "w", encoding="utf-8")   # noqa: SIM115 (child's)
+    p = subprocess.Popen([sys.executable, "-m", "hil.cli", *args], stdout=subprocess.DEVNULL,
+                         stderr=err)
+    err.close()                               # the child holds its own descriptor
+    p.err_path = out / f"{args[0]}.err"       # type: ignore[attr-defined]
+    return p
+
+
+def _tail(p: subprocess.Popen) -> str:
+    try:
+        return p.err_path.read_text(encoding="utf-8")[-2000:]   # type: ignore[attr-defined]
+    except OSError:
+        return ""
 
 
 def _stop(p: subprocess.Popen) -> None:
@@ -102,7 +118,7 @@ def _wait_for(names: tuple[str, ...], probe_config: dict, procs: list[subprocess
             for p in procs:
                 if p.poll() is not None:
                     raise WallClockRunError(f"{p.args[3]} exited ({p.returncode}) during "
-                                            f"start-up: {p.stderr.read()[-2000:]}")
+                                            f"start-up: {_tail(p)}")
             if time.monotonic() > deadline:
                 raise WallClockRunError(f"no frames of {sorted(want)} within {START_TIMEOUT} s")
             msg = probe.recv(timeout=0.2)
