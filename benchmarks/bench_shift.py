@@ -1,8 +1,9 @@
 """A whole 1->2 upshift: lockstep speed, and what each node costs in wall-clock mode.
 
 1. Lockstep (one process, virtual bus): plant server + ECU + TCU + driver run a
-   1.3 s upshift; printed: wall time, real-time factor, and the share of each node
-   (driver, ECU, TCU, plant server) measured by timing their steps.
+   1.3 s upshift; printed: wall time and real-time factor (best of 5 untimed runs),
+   then the share of each node (driver, ECU, TCU, plant server) from a run that
+   times their steps.
 2. Wall clock (four processes on udp_multicast, as in the cross-process test): the
    CPU time each process used over the run (os.wait4 rusage), as a share of one core.
 
@@ -28,7 +29,15 @@ from ecu_tcu.system import run_shift  # noqa: E402
 from hil import server as HS  # noqa: E402
 
 
+def lockstep_speed(runs: int = 5) -> tuple[float, float]:
+    """(simulated s, best wall s) of the 1.3 s shift, untimed nodes (no wrappers)."""
+    run_shift(1, 2, "conventional", duration=0.2)          # JIT caches loaded
+    best = min(run_shift(1, 2, "conventional", duration=1.3).wall_time for _ in range(runs))
+    return 1.3, best
+
+
 def lockstep() -> tuple[float, float, dict[str, float]]:
+    """The same run with each node's step timed (the timing adds its own cost)."""
     spent: dict[str, float] = {"driver": 0.0, "ECU": 0.0, "TCU": 0.0, "plant server": 0.0}
     originals = {}
 
@@ -83,12 +92,13 @@ def wall_clock(seconds: float = 8.0) -> dict[str, float]:
 
 
 def main() -> None:
-    sim, wall, spent = lockstep()
-    print(f"lockstep 1->2 upshift: {sim:.2f} s simulated in {wall:.2f} s wall time, "
-          f"real-time factor {sim / wall:.1f} (target >= 20: "
+    sim, wall = lockstep_speed()
+    print(f"lockstep 1->2 upshift: {sim:.2f} s simulated in {wall:.3f} s wall time (best of "
+          f"5), real-time factor {sim / wall:.1f} (target >= 20: "
           f"{'met' if sim / wall >= 20 else 'NOT met'})")
+    sim, _, spent = lockstep()
     total = sum(spent.values())
-    print(f"{'node':16s}{'us per tick':>12s}{'share':>8s}")
+    print(f"{'node (timed run)':16s}{'us per tick':>12s}{'share':>8s}")
     for k, v in spent.items():
         print(f"{k:16s}{v / (sim / 1e-3) * 1e6:12.1f}{100 * v / total:7.0f} %")
     shares = wall_clock()
