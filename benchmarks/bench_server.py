@@ -9,7 +9,9 @@
    with the same traffic from this process; its summary gives tick lateness
    p50/p99/p99.9/max, overruns and tick compute time.
 3. The floor: benchmarks/busywait.c, a minimal C loop on the same absolute-deadline
-   scheme, run for the same time on the same machine in the same run.
+   scheme, run for the same time on the same machine in the same run, with the
+   same 1 kHz traffic running (on a 2-core VM the traffic generator and the kernel's
+   UDP work share the cores with the loop: the floor must carry that load too).
 
 Targets (issue 4): tick compute p99 < 200 us; lateness p99 within 2x the C loop's.
 Tick compute is receive .. last frame sent, the latency a TCU sees; the log writes
@@ -142,7 +144,16 @@ def c_floor(seconds: float, tmp: Path) -> dict | None:
     exe = tmp / "busywait"
     subprocess.run([cc, "-O2", "-o", str(exe), str(ROOT / "benchmarks" / "busywait.c")],
                    check=True)
-    res = subprocess.run([str(exe), str(seconds)], check=True, capture_output=True, text=True)
+    stop = threading.Event()
+    th = threading.Thread(target=_traffic, args=(stop, "239.74.163.78", load_contract()),
+                          daemon=True)
+    th.start()                                   # the server's traffic, without a server
+    try:
+        res = subprocess.run([str(exe), str(seconds)], check=True, capture_output=True,
+                             text=True)
+    finally:
+        stop.set()
+        th.join(timeout=5)
     return json.loads(res.stdout)
 
 
@@ -164,7 +175,7 @@ def main() -> None:
     late, comp = wall["lateness_us"], wall["tick_compute_us"]
     print(f"\nwall clock, {args.seconds:g} s, udp_multicast, traffic at 1 kHz "
           f"(server ticks {wall['ticks']}, overruns {wall['overruns']})")
-    print(f"{'tick lateness us':22s}{'server':>12s}{'C busy-wait':>14s}")
+    print(f"{'tick lateness us':22s}{'server':>12s}{'C busy-wait':>14s}   (both with the traffic)")
     for q in ("p50", "p99", "p99.9", "max"):
         c = f"{floor[q]:14.1f}" if floor else f"{'n/a':>14s}"
         print(f"{q:22s}{late[q]:12.1f}{c}")
