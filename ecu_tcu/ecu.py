@@ -190,6 +190,9 @@ class EcuOutputs:
     intervention_active: bool = False
 
 
+OUTPUT_FIELDS = tuple(f.name for f in fields(EcuOutputs))
+
+
 @dataclass(frozen=True)
 class EcuCalibration:
     """Controller gains and thresholds (the engine model comes from PlantParams)."""
@@ -258,6 +261,7 @@ class Ecu:
             raise ParameterError(self.params.source, "engine.torque.norm_d",
                                  "the torque map falls with rising throttle: the ECU "
                                  "cannot invert it")
+        self._fl_omega, self._fl = math.nan, math.nan    # full_load's last answer
         self._ret_x = [float(v) for v in tb.retard_x]
         self._ret_y = [float(v) for v in tb.retard_y]
         self.retard_max = self._ret_x[-1]
@@ -310,8 +314,12 @@ class Ecu:
         return p[E.P_FRREF] * p[E.P_FRSHARE] * omega / p[E.P_WRATED]
 
     def full_load(self, omega: float) -> float:
-        """Effective full-load torque at omega, N*m."""
-        return interp1_clamped(self._tb.map_w, self._tb.fl_eff, omega)
+        """Effective full-load torque at omega, N*m (a step asks ~6 times at one speed:
+        the last answer is kept)."""
+        if omega != self._fl_omega:
+            self._fl_omega = omega
+            self._fl = interp1_clamped(self._tb.map_w, self._tb.fl_eff, omega)
+        return self._fl
 
     def indicated_for_effective(self, t_eff: float, omega: float) -> float:
         """Indicated torque that gives effective t_eff: the inverse of eqs. 45-48.
@@ -550,7 +558,7 @@ class Ecu:
         x = self._sanitize(inp)
         try:
             out = self._step(x)
-            bad = [f.name for f in fields(out) if not math.isfinite(float(getattr(out, f.name)))]
+            bad = [n for n in OUTPUT_FIELDS if not math.isfinite(float(getattr(out, n)))]
             problem = f"non-finite {', '.join(bad)}" if bad else ""
         except (ValueError, ZeroDivisionError, OverflowError) as err:
             problem = str(err)
