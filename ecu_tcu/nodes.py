@@ -17,7 +17,7 @@ import can
 
 from ecu_tcu.ecu import Ecu, EcuInputs
 from ecu_tcu.tcu import Tcu, TcuInputs
-from hil.codec import DbcCodec, MessageCodec
+from hil.codec import DbcCodec
 from hil.e2e import E2EConfig, E2EReceiver, E2ESender, E2EStatus
 from plant.units import UNITS
 
@@ -38,6 +38,9 @@ class ControllerNode:
         self.receivers = {n: E2EReceiver(e2e[n]) for n in listens if n in e2e}
         self.senders = {n: E2ESender(e2e[n]) for n in sends if n in e2e}
         self.tx = {n: codec.by_name[n] for n in sends}
+        # DBC unit -> SI factor of every signal of every message this node handles
+        self.si = {n: [UNITS[sig.unit or ""][1] for sig in codec.by_name[n].signals]
+                   for n in (*listens, *sends)}
         self.values: dict[str, dict[str, float]] = {}
         self.last_rx: dict[str, float] = {}
         self.counts: Counter = Counter()
@@ -59,7 +62,8 @@ class ControllerNode:
             if rcv is not None and rcv.check(data) is E2EStatus.CRC_ERROR:
                 self.counts["e2e_errors"] += 1
                 continue
-            self.values[mc.name] = _to_si(mc, mc.decode(data))
+            self.values[mc.name] = dict(zip(mc.names, [v * f for v, f in
+                                                       zip(mc.decode(data), self.si[mc.name])]))
             self.last_rx[mc.name] = now
 
     def fresh(self, name: str, now: float, limit: float | None = None) -> bool:
@@ -79,11 +83,11 @@ class ControllerNode:
 
     def send(self, name: str, si: dict[str, float], now: float) -> None:
         mc = self.tx[name]
+        factors = self.si[name]
         vals = list(mc.initial)
         for sig, v in si.items():
             pos = mc.index[sig]
-            f = UNITS[mc.signals[pos].unit or ""][1]
-            x = v / f
+            x = v / factors[pos]
             if not math.isfinite(x):
                 x = mc.initial[pos]
             vals[pos] = min(mc.maximum[pos], max(mc.minimum[pos], x))
@@ -100,10 +104,6 @@ class ControllerNode:
             self.bus.send(msg, timeout=0)
         except can.CanError:
             self.counts["tx_dropped"] += 1
-
-
-def _to_si(mc: MessageCodec, values: list[float]) -> dict[str, float]:
-    return {n: v * UNITS[s.unit or ""][1] for n, s, v in zip(mc.names, mc.signals, values)}
 
 
 class EcuNode(ControllerNode):
