@@ -26,6 +26,7 @@ import can
 import numpy as np
 
 from ecu_tcu.system import SystemResult, shift_speed_start
+from hil.bus import open_bus
 from hil.errors import HilError
 from hil.mapping import load_contract
 from hil.plant_trace import load_trace
@@ -57,13 +58,18 @@ def run_shift_realtime(gear_from: int, gear_to: int, out: Path, bus_args: list[s
                 str(out / "tcu.json")]
     if clutch_opening is not None:
         tcu_args += ["--clutch-opening", str(100.0 * clutch_opening)]
-    nodes = [_start(["ecu", *common], out), _start(tcu_args, out),
-             _start(["driver", *common, "--paddle", "up" if gear_to > gear_from else "down",
-                     "--pedal", str(100.0 * pedal), "--shift-rpm", str(shift_rpm)], out)]
+    probe = open_bus(**probe_config)          # a bad bus configuration stops us here
+    nodes: list[subprocess.Popen] = []
     server = None
     start = time.perf_counter()
     try:
-        _wait_for(NODES, probe_config, nodes)
+        nodes = [_start(["ecu", *common], out), _start(tcu_args, out),
+                 _start(["driver", *common, "--paddle", "up" if gear_to > gear_from else "down",
+                         "--pedal", str(100.0 * pedal), "--shift-rpm", str(shift_rpm)], out)]
+        try:
+            _wait_for(NODES, probe, nodes)
+        finally:
+            probe.shutdown()
         start = time.perf_counter()
         server = _start(["serve", *common, "--gear", str(gear_from), "--speed", f"{v0:.6f}",
                          "--duration", str(duration), "--log", str(out / "bus.log"),
@@ -108,22 +114,21 @@ def _stop(p: subprocess.Popen) -> None:
             p.wait()
 
 
-def _wait_for(names: tuple[str, ...], probe_config: dict, procs: list[subprocess.Popen]) -> None:
+def _wait_for(names: tuple[str, ...], probe: can.BusABC, procs: list[subprocess.Popen]) -> None:
     """Until a frame of each message was seen on the bus (or a node died)."""
     codec = load_contract().codec
     want = {codec.by_name[n].frame_id for n in names}
     deadline = time.monotonic() + START_TIMEOUT
-    with can.Bus(**probe_config) as probe:
-        while want:
-            for p in procs:
-                if p.poll() is not None:
-                    raise WallClockRunError(f"{p.args[3]} exited ({p.returncode}) during "
-                                            f"start-up: {_tail(p)}")
-            if time.monotonic() > deadline:
-                raise WallClockRunError(f"no frames of {sorted(want)} within {START_TIMEOUT} s")
-            msg = probe.recv(timeout=0.2)
-            if msg is not None:
-                want.discard(msg.arbitration_id)
+    while want:
+        for p in procs:
+            if p.poll() is not None:
+                raise WallClockRunError(f"{p.args[3]} exited ({p.returncode}) during "
+                                        f"start-up: {_tail(p)}")
+        if time.monotonic() > deadline:
+            raise WallClockRunError(f"no frames of {sorted(want)} within {START_TIMEOUT} s")
+        msg = probe.recv(timeout=0.2)
+        if msg is not None:
+            want.discard(msg.arbitration_id)
 
 
 def _result(out: Path, wall: float, tick: float) -> SystemResult:
