@@ -27,8 +27,8 @@ def run_realtime(step: Callable[[int, float], None], duration: float | None,
         signal.signal(sig, handler)
     clock = RealTimeClock(period, spin=NODE_SPIN)
     n_max = None if duration is None else round(duration / period)
+    freeze_gc()                     # ~20 ms: before the first deadline, not after it
     clock.start()
-    freeze_gc()
     k = 0
     while not stop["flag"] and (n_max is None or k < n_max):
         t = clock.wait()

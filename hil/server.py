@@ -230,8 +230,8 @@ class PlantServer:
     def run(self, duration: float | None = None) -> None:
         """Tick until stop(), the duration (s of plant time) or too many overruns."""
         n_max = math.inf if duration is None else round(duration / self.clock.period)
+        freeze_gc()                 # ~20 ms: before the first deadline, not after it
         self.clock.start()
-        freeze_gc()
         try:
             while not self._stop and self.ticks < n_max:
                 t = self.clock.wait()

@@ -747,7 +747,15 @@ class Plant:
         self.u[I_LINE] = float(self.params.transmission.line_pressure_setpoint.x[-1]) \
             if op.line_pressure is None else self.u[I_LINE]
         self._write_initial_outputs()
+        self._bind_run()            # compiled code loaded now, not in the first (timed) tick
         self._state = "initialized"
+
+    def _bind_run(self) -> None:
+        """The per-tick path of the servers: plant_run's compiled entry for our own
+        arrays, skipping numba's type dispatch (~5 us a call; only these arrays of
+        fixed types ever go through it)."""
+        self._run = entry_point(plant_run, self.xe, self.xd, self.xt, self.u, self.y,
+                                self.scratch, self.data, self.n_sub, self.dt, 1, self._no_trace)
 
     def _write_initial_outputs(self) -> None:
         self.scratch[:] = 0.0
@@ -768,11 +776,7 @@ class Plant:
                       self.n_sub, self.dt, n_ticks, trace)
             return self.y
         if self._run is None:
-            # the per-tick path of the servers: skip numba's type dispatch (only our own
-            # arrays of fixed types go through it)
-            self._run = entry_point(plant_run, self.xe, self.xd, self.xt, self.u, self.y,
-                                    self.scratch, self.data, self.n_sub, self.dt, 1,
-                                    self._no_trace)
+            self._bind_run()
         self._run(self.xe, self.xd, self.xt, self.u, self.y, self.scratch, self.data,
                   self.n_sub, self.dt, int(n_ticks), self._no_trace)
         return self.y
