@@ -88,6 +88,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cal = calibration(args)
+    if not args.realtime and (args.interface or args.channel or args.bus_kwargs):
+        raise ParameterError("command line", "--interface", "a bus is only used with "
+                             "--realtime (without it the nodes run in lockstep in-process)")
     if args.realtime:
         res = _run_realtime(args, out, cal)
     else:
