@@ -8,10 +8,13 @@ one ``.npz`` when the server stops (SIGINT/SIGTERM included). ``amt-hil shift
 slip at 1 kHz).
 
 Rows go into preallocated blocks (no per-tick allocation, off the rx -> tx path).
+Memory is bounded: after ``max_ticks`` (default 10 minutes, ~450 MB) recording stops
+with a warning; the candump log goes on.
 """
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -19,18 +22,30 @@ import numpy as np
 from plant import signals as S
 
 BLOCK_TICKS = 10_000     # rows per block: 10 s of a 1 kHz run, ~7 MB
+MAX_TICKS = 600_000      # 10 minutes at 1 kHz
+
+log = logging.getLogger(__name__)
 
 
 class PlantTrace:
     """Append-only per-tick record of a :class:`plant.plant.Plant`'s outputs and inputs."""
 
-    def __init__(self) -> None:
+    def __init__(self, max_ticks: int = MAX_TICKS) -> None:
         self.n_out = len(S.OUTPUTS)
         self.n_in = len(S.INPUTS)
+        self.max_ticks = max_ticks
+        self.ticks = 0
         self._blocks: list[np.ndarray] = []
         self._row = BLOCK_TICKS            # no block yet
 
     def record(self, wall: float, y: np.ndarray, u: np.ndarray) -> None:
+        if self.ticks >= self.max_ticks:
+            if self.ticks == self.max_ticks:
+                log.warning("plant trace full after %d ticks: no more rows recorded",
+                            self.max_ticks)
+                self.ticks += 1
+            return
+        self.ticks += 1
         if self._row == BLOCK_TICKS:
             self._blocks.append(np.empty((BLOCK_TICKS, 1 + self.n_out + self.n_in)))
             self._row = 0

@@ -47,7 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="log every frame: .log (candump), .asc or .blf")
     p.add_argument("--trace", default=None, metavar="FILE.npz",
                    help="also keep every tick's plant outputs and applied inputs, written "
-                        "here at the end (hil/plant_trace.py)")
+                        "here at the end; at most the first 10 minutes (hil/plant_trace.py)")
     p.add_argument("--log-max-bytes", type=int, default=None, help="rotate the log at this size")
     p.add_argument("--log-retention", type=int, default=None, help="keep this many rotated logs")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")

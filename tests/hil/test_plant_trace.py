@@ -39,3 +39,13 @@ def test_bus_kwargs_are_cast_like_python_can_does():
     assert bus_kwarg("app_name=Rig_1") == ("app_name", "Rig_1")
     with pytest.raises(argparse.ArgumentTypeError, match="KEY=VALUE"):
         bus_kwarg("port")
+
+
+def test_recording_stops_at_its_limit_with_a_warning(caplog):
+    tr = PlantTrace(max_ticks=5)
+    with caplog.at_level("WARNING"):
+        for k in range(8):
+            tr.record(float(k), np.zeros(len(S.OUTPUTS)), np.zeros(len(S.INPUTS)))
+    assert tr.rows().shape[0] == 5
+    assert [r.message for r in caplog.records] == [
+        "plant trace full after 5 ticks: no more rows recorded"]
