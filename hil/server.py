@@ -118,7 +118,8 @@ class PlantServer:
 
     def exchange(self, now: float) -> None:
         """The latency-critical part of a tick: frames in, plant step, frames out."""
-        self._tick_wall = time.time()
+        if self.trace is not None:
+            self._tick_wall = time.time()
         self._receive(now)
         for sup in self.supervisors.values():
             sup.on_tick(now, self.counts)

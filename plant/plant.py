@@ -699,7 +699,7 @@ class Plant:
         self.scratch = np.zeros(SCRATCH.size)
         self._state = "instantiated"
         self._no_trace = np.zeros((0, len(S.OUTPUTS)))
-        self._run = None        # plant_run's compiled entry for our own arrays, on first step
+        self._run = None        # plant_run's compiled entry for our own arrays (initialize)
 
     # --- lifecycle -----------------------------------------------------------
     def initialize(self, op: OperatingPoint | None = None) -> None:
@@ -775,8 +775,6 @@ class Plant:
             plant_run(self.xe, self.xd, self.xt, self.u, self.y, self.scratch, self.data,
                       self.n_sub, self.dt, n_ticks, trace)
             return self.y
-        if self._run is None:
-            self._bind_run()
         self._run(self.xe, self.xd, self.xt, self.u, self.y, self.scratch, self.data,
                   self.n_sub, self.dt, int(n_ticks), self._no_trace)
         return self.y
