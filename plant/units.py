@@ -1,7 +1,8 @@
-"""The one place where boundary units (rpm, %, degrees, bar, mm, ...) become SI.
+"""The one unit table: where boundary units (rpm, %, degrees, mA, bar, ...) become SI.
 
-Parameter files, the CLI and (later) the CAN codec use these factors; the kernels
-never see anything but SI.
+Parameter files, scenario files, the CLI, the CAN codec, the controllers and the
+tests all convert here; the kernels never see anything but SI. SI = factor x value,
+so ``n_rpm * RPM`` is rad/s and ``omega / RPM`` is rpm.
 """
 
 from __future__ import annotations
@@ -56,19 +57,8 @@ UNITS: dict[str, tuple[str, float]] = {
     "": ("1", 1.0),          # DBC signals without a unit: counts, enums, flags
 }
 
-RPM = math.pi / 30.0  # rad/s per rpm
-DEG = math.pi / 180.0  # rad per degree
-
-
-def to_si(value: float, unit: str) -> tuple[float, str]:
-    """Return ``(value in SI, SI unit)``; raises KeyError for an unknown unit."""
-    si_unit, factor = UNITS[unit]
-    return value * factor, si_unit
-
-
-def rpm_to_rad_s(n_rpm: float) -> float:
-    return n_rpm * RPM
-
-
-def rad_s_to_rpm(omega: float) -> float:
-    return omega / RPM
+RPM = UNITS["rpm"][1]        # rad/s per rpm
+DEG = UNITS["deg"][1]        # rad per degree
+PERCENT = UNITS["%"][1]      # 1 per %
+MILLIAMP = UNITS["mA"][1]    # A per mA
+KMH = UNITS["km/h"][1]       # m/s per km/h

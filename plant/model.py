@@ -1,0 +1,98 @@
+"""The plant's public model API for controllers: what an ECU calibration knows.
+
+A real ECU carries test-bed maps of its engine; our reference ECU gets the same
+maps, friction law and time constants from the plant's parameter set through
+these two classes, never through the kernels' packed arrays. Every method calls
+the kernel the plant itself runs, so a model-based controller predicts exactly
+the physics it drives. SI units throughout (rad/s, N*m, s, rad).
+"""
+
+from __future__ import annotations
+
+from plant import emotor, engine
+from plant.params import PlantParams
+from plant.tables import interp1_clamped, interp2_clamped
+
+
+class EngineModel:
+    """Torque maps, friction, intervention efficiency and air-path time constants."""
+
+    def __init__(self, params: PlantParams) -> None:
+        data = engine.pack_engine(params)
+        p, tb = data.p, data.tables
+        self._p = p
+        self.cylinders = int(p[engine.P_NCYL])
+        self.inertia = float(p[engine.P_J])          # crank + oscillating-mass mean + P1 rotor
+        self.rev_limit = float(p[engine.P_WREV])
+        self.rev_limit_hysteresis = float(p[engine.P_WREVHYST])
+        self.min_firing_speed = float(p[engine.P_WFIRE])
+        self.throttle_time_constant = float(p[engine.P_TAUTH])
+        self.diverter_time_constant = float(p[engine.P_TAUTCWG])  # boost dump, throttle shut
+        self.friction_reference = float(p[engine.P_FRREF])  # N*m at full load, rated speed
+        self.friction_speed_share = float(p[engine.P_FRSHARE])
+        self.rated_speed = float(p[engine.P_WRATED])
+        self.speed_axis = tb.map_w                   # rad/s, of the maps below
+        self.throttle_axis = tb.map_th               # 1
+        self.na_map = tb.map_na                      # N*m indicated, [speed, throttle]
+        self.turbo_map = tb.map_tc                   # N*m indicated, [speed, throttle]
+        self.na_full_load_indicated = tb.fl_na_ind   # N*m over speed_axis
+        self.full_load_effective = tb.fl_eff         # N*m over speed_axis
+        self.retard_axis = tb.retard_x               # rad
+        self.retard_efficiency_curve = tb.retard_y   # 1
+
+    def na_torque(self, omega: float, throttle: float) -> float:
+        """Steady-state naturally aspirated indicated torque, N*m."""
+        return interp2_clamped(self.speed_axis, self.throttle_axis, self.na_map, omega, throttle)
+
+    def turbo_torque(self, omega: float, throttle: float) -> float:
+        """Steady-state turbo share of the indicated torque (wastegate shut), N*m."""
+        return interp2_clamped(self.speed_axis, self.throttle_axis, self.turbo_map, omega,
+                               throttle)
+
+    def full_load(self, omega: float) -> float:
+        """Effective full-load torque, N*m."""
+        return interp1_clamped(self.speed_axis, self.full_load_effective, omega)
+
+    def na_full_load(self, omega: float) -> float:
+        """Naturally aspirated indicated full-load torque, N*m (the filling load's base)."""
+        return interp1_clamped(self.speed_axis, self.na_full_load_indicated, omega)
+
+    def friction(self, t_ind: float, omega: float, full_load: float) -> float:
+        """Mean friction torque at indicated torque t_ind, N*m (eqs. 45-48)."""
+        return engine.friction_torque(t_ind, omega, full_load, self._p)
+
+    def retard_efficiency(self, retard: float) -> float:
+        """Torque efficiency of an ignition retard (rad) from base timing, 1."""
+        return interp1_clamped(self.retard_axis, self.retard_efficiency_curve, retard)
+
+    def filling_time_constant(self, omega_avg: float, load_na: float) -> float:
+        """Intake-filling PT1 time constant at NA load load_na (0..1), s."""
+        return engine.filling_time_constant(omega_avg, load_na, self._p)
+
+    def turbo_time_constant(self, omega_avg: float, load_na: float, wastegate: float,
+                            eturbo: float) -> float:
+        """Turbo PT1 time constant (eq. 53) with wastegate and e-assist blends, s."""
+        return engine.turbo_time_constant(omega_avg, load_na, wastegate, eturbo, self._p)
+
+    @staticmethod
+    def pt1(y: float, u: float, tau: float, dt: float) -> float:
+        """The plant's exact first-order lag step: tau dy/dt + y = u over dt."""
+        return engine.pt1(y, u, tau, dt)
+
+
+class MotorModel:
+    """The P1 motor's torque envelope at the crank and its torque response."""
+
+    def __init__(self, params: PlantParams) -> None:
+        self._pe = emotor.pack_emotor(params.emotor)
+
+    def available(self, omega: float, generating: bool) -> float:
+        """Torque magnitude available at crank speed omega >= 0 (rad/s), N*m."""
+        return emotor.emotor_available(omega, self._pe, generating)
+
+    def step(self, torque: float, demand: float, omega: float, dt: float) -> float:
+        """Crank torque (N*m) after dt with demand -1..1 of the available torque."""
+        return emotor.emotor_step(torque, demand, omega, self._pe, dt)
+
+
+__all__ = ["EngineModel", "MotorModel"]
