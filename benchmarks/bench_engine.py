@@ -20,7 +20,6 @@ import sys
 import tempfile
 import time
 
-RPM = 3.141592653589793 / 30.0
 
 
 def worker(mode: str) -> dict:
@@ -28,6 +27,8 @@ def worker(mode: str) -> dict:
     import numpy as np
 
     from plant import engine as E
+    from plant.layout import size_of
+    from plant.units import RPM
     from plant.dyno import EngineCommand
     from plant.params import load_params
 
@@ -35,7 +36,7 @@ def worker(mode: str) -> dict:
     x = E.new_engine_state()
     E.engine_initialize(x, data, 4000 * RPM, 0.3)
     u = EngineCommand(throttle=0.3, retard=0.05, em_demand=0.2, eturbo=0.5).vector()
-    out = np.zeros(E.ENGINE_OUTPUTS.size)
+    out = np.zeros(size_of(E.EngineOut))
     E.engine_run(x, u, data.p, data.pe, data.tables, 2e-5, 1, False, out)
     first_call = time.perf_counter() - t0
     n = 100_000 if mode == "jit" else 2_000
@@ -46,7 +47,7 @@ def worker(mode: str) -> dict:
         E.engine_run(x, u, data.p, data.pe, data.tables, 2e-5, n, False, out)
         best = min(best, time.perf_counter() - t)
     return {"first_call_s": first_call, "us_per_substep": best / n * 1e6,
-            "speed_rpm": x[E.S_OMEGA] / RPM}
+            "speed_rpm": x[E.EngineState.omega] / RPM}
 
 
 def spawn(mode: str, env_extra: dict) -> dict:

@@ -252,7 +252,7 @@ class Ecu:
         data = E.pack_engine(self.params)
         self._p, self._pe, tb = data.p, data.pe, data.tables
         self._tb = tb
-        self._n_cyl = int(self._p[E.P_NCYL])
+        self._n_cyl = int(self._p[E.EngineParam.cylinders])
         self._map_sum = np.ascontiguousarray(tb.map_na + tb.map_tc)
         self._map_na = np.ascontiguousarray(tb.map_na)
         if np.any(np.diff(self._map_sum, axis=1) < 0.0) or \
@@ -267,8 +267,8 @@ class Ecu:
         self.retard_max = self._ret_x[-1]
         self.eff_min = self._ret_y[-1]
         # inertia the speed controllers act on: crank + reflected rotor + clutch primary
-        self.inertia = float(self._p[E.P_J]) + self.params.clutch.primary_inertia
-        self.rev_limit = float(self._p[E.P_WREV])
+        self.inertia = float(self._p[E.EngineParam.crank_inertia]) + self.params.clutch.primary_inertia
+        self.rev_limit = float(self._p[E.EngineParam.rev_limit])
         self.wheel_radius = self.params.vehicle.wheel_radius
         c = self.cal
         self.idle_kp = 2.0 * c.idle_damping * c.idle_bandwidth * self.inertia
@@ -311,7 +311,7 @@ class Ecu:
     def friction_zero_load(self, omega: float) -> float:
         """Friction at zero load, N*m: M_r,ref s_n w / w_rated (eq. 48, speed part)."""
         p = self._p
-        return p[E.P_FRREF] * p[E.P_FRSHARE] * omega / p[E.P_WRATED]
+        return p[E.EngineParam.friction_reference] * p[E.EngineParam.friction_speed_share] * omega / p[E.EngineParam.rated_speed]
 
     def full_load(self, omega: float) -> float:
         """Effective full-load torque at omega, N*m (a step asks ~6 times at one speed:
@@ -332,7 +332,7 @@ class Ecu:
         fl = self.full_load(omega)
         if t_eff <= 0.0 or fl <= 0.0:
             return m_r0 + t_eff
-        k = self._p[E.P_FRREF] * (1.0 - self._p[E.P_FRSHARE]) / fl
+        k = self._p[E.EngineParam.friction_reference] * (1.0 - self._p[E.EngineParam.friction_speed_share]) / fl
         return m_r0 + (1.0 + k) * t_eff
 
     def effective_for_indicated(self, t_ind: float, omega: float) -> float:
@@ -472,7 +472,7 @@ class Ecu:
     def _observer_step(self, omega_avg: float) -> None:
         """Advance the air path by dt with the last command (the plant's equations)."""
         p, tb, dt, cmd = self._p, self._tb, self.dt, self._cmd
-        self._thr = E.pt1(self._thr, cmd.throttle, p[E.P_TAUTH], dt)
+        self._thr = E.pt1(self._thr, cmd.throttle, p[E.EngineParam.throttle_time_constant], dt)
         m_na_map = interp2_clamped(tb.map_w, tb.map_th, tb.map_na, omega_avg, self._thr)
         m_tc_map = interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, omega_avg, self._thr)
         fl_na = interp1_clamped(tb.map_w, tb.fl_na_ind, omega_avg)
@@ -482,7 +482,7 @@ class Ecu:
         target = m_tc_map * (1.0 - cmd.wastegate)
         tau = E.turbo_time_constant(omega_avg, load_na, cmd.wastegate, cmd.eturbo_assist, p)
         if target < self._m_tc:
-            tau = min(tau, p[E.P_TAUTCWG])   # diverter valve, as in the plant
+            tau = min(tau, p[E.EngineParam.turbo_time_constant_wastegate])   # diverter valve, as in the plant
         self._m_tc = E.pt1(self._m_tc, target, tau, dt)
         self._charge_k = (self._charge_k + 1) % CHARGE_RING
         self._charge_hist[self._charge_k] = self._m_na + self._m_tc
@@ -502,16 +502,16 @@ class Ecu:
         eff = self.retard_efficiency(cmd.ignition_retard)
         while self._fire_angle >= interval:
             self._fire_angle -= interval
-            if omega > p[E.P_WREV]:
+            if omega > p[E.EngineParam.rev_limit]:
                 self._rev_cut = True
-            elif omega < p[E.P_WREV] - p[E.P_WREVHYST]:
+            elif omega < p[E.EngineParam.rev_limit] - p[E.EngineParam.rev_limit_hysteresis]:
                 self._rev_cut = False
             self._cut_acc += cmd.ignition_cut / n
             skip = False
             if self._cut_acc >= 1.0 - 1e-9:
                 self._cut_acc -= 1.0
                 skip = True
-            fired = not (skip or self._rev_cut or omega_avg < p[E.P_WFIRE])
+            fired = not (skip or self._rev_cut or omega_avg < p[E.EngineParam.min_firing_speed])
             self._fire_k = (self._fire_k + 1) % n
             self._fire[self._fire_k] = charge * eff if fired else 0.0
 

@@ -30,23 +30,23 @@ from typing import NamedTuple
 
 import numpy as np
 
+from plant.friction import karnopp, lock_speeds, stick_torque
 from plant.jit import inlined_kernel, kernel
-from plant.layout import Layout
-from plant.tables import interp1_clamped
+from plant.layout import N_FACES_MAX, pack, param_layout, state_layout
+from plant.ledger import Ledger
 from plant.params import ClutchParams
+from plant.tables import interp1_clamped
 
-CLUTCH_PARAMS = Layout("clutch_params", (
-    ("faces", 1), ("r_m", 1), ("mu_s", 1), ("mu_d", 1), ("mu_g", 1),
-    ("r_gi", 1), ("r_go", 1), ("j_p", 1), ("j_s", 1), ("band", 1),
-    ("tau_act", 1), ("rate_act", 1),
+ClutchParam = param_layout("ClutchParam", (ClutchParams,))
+
+ClutchState = state_layout("ClutchState", (
+    ("primary_speed", 1),       # rad/s, clutch primary (flywheel side)
+    ("secondary_speed", 1),     # rad/s, clutch secondary (hub, towards the input shaft)
+    ("position", 1),            # 1, actuator travel (1 = closed)
+    ("torque", 1),              # N*m transmitted, last substep
+    ("forces", N_FACES_MAX),    # N, clamp force of each face
+    ("face_torque", N_FACES_MAX),  # N*m of each face
 ))
-CP_FACES, CP_RM, CP_MUS, CP_MUD, CP_MUG = (CLUTCH_PARAMS.faces, CLUTCH_PARAMS.r_m,
-                                           CLUTCH_PARAMS.mu_s, CLUTCH_PARAMS.mu_d,
-                                           CLUTCH_PARAMS.mu_g)
-CP_RGI, CP_RGO, CP_JP, CP_JS, CP_BAND = (CLUTCH_PARAMS.r_gi, CLUTCH_PARAMS.r_go,
-                                         CLUTCH_PARAMS.j_p, CLUTCH_PARAMS.j_s,
-                                         CLUTCH_PARAMS.band)
-CP_TAU, CP_RATE = CLUTCH_PARAMS.tau_act, CLUTCH_PARAMS.rate_act
 
 
 class ClutchData(NamedTuple):
@@ -56,20 +56,8 @@ class ClutchData(NamedTuple):
 
 
 def pack_clutch(c: ClutchParams) -> ClutchData:
-    p = np.zeros(CLUTCH_PARAMS.size)
-    p[CP_FACES] = c.faces
-    p[CP_RM] = c.mean_radius
-    p[CP_MUS] = c.mu_static
-    p[CP_MUD] = c.mu_dynamic
-    p[CP_MUG] = c.guide_friction
-    p[CP_RGI] = c.guide_radius_inner
-    p[CP_RGO] = c.guide_radius_outer
-    p[CP_JP] = c.primary_inertia
-    p[CP_JS] = c.secondary_inertia
-    p[CP_BAND] = c.stick_band
-    p[CP_TAU] = c.actuator_time_constant
-    p[CP_RATE] = c.actuator_max_rate
-    return ClutchData(p=p, clamp_x=c.clamp_force.x.copy(), clamp_y=c.clamp_force.y.copy())
+    return ClutchData(p=pack(ClutchParam, (c,)), clamp_x=c.clamp_force.x.copy(),
+                      clamp_y=c.clamp_force.y.copy())
 
 
 @kernel
@@ -78,8 +66,8 @@ def actuator_step(pos: float, demand: float, p: np.ndarray, dt: float) -> float:
     if not (demand == demand):
         demand = 0.0
     demand = min(1.0, max(0.0, demand))
-    rate = (demand - pos) / p[CP_TAU]
-    rate = min(p[CP_RATE], max(-p[CP_RATE], rate))
+    rate = (demand - pos) / p[ClutchParam.actuator_time_constant]
+    rate = min(p[ClutchParam.actuator_max_rate], max(-p[ClutchParam.actuator_max_rate], rate))
     step = rate * dt
     if abs(step) > abs(demand - pos):      # never overshoot the demand
         return demand
@@ -99,7 +87,7 @@ def guide_radius(plate: int, p: np.ndarray) -> float:
     Plates alternate: pressure plate steel (basket lugs, outer), then friction disc
     (hub splines, inner), steel, disc, ...
     """
-    return p[CP_RGO] if plate % 2 == 0 else p[CP_RGI]
+    return p[ClutchParam.guide_radius_outer] if plate % 2 == 0 else p[ClutchParam.guide_radius_inner]
 
 
 @inlined_kernel
@@ -110,8 +98,8 @@ def axial_forces(f_in: float, face_torque: np.ndarray, forces: np.ndarray,
     f_in: force on the pressure plate (N); face_torque: torque of each face at the
     previous substep (N*m), which loads the guides; forces: face clamp forces (N).
     """
-    n = int(p[CP_FACES])
-    mu_g = p[CP_MUG]
+    n = int(p[ClutchParam.faces])
+    mu_g = p[ClutchParam.guide_friction]
     upstream = f_in
     for k in range(n):
         # plate k sits before face k: pressure plate (k = 0) or intermediate plate
@@ -130,16 +118,16 @@ def axial_forces(f_in: float, face_torque: np.ndarray, forces: np.ndarray,
 def capacities(forces: np.ndarray, p: np.ndarray) -> tuple[float, float, float]:
     """(sum of face forces N, static capacity N*m, dynamic capacity N*m)."""
     total = 0.0
-    for k in range(int(p[CP_FACES])):
+    for k in range(int(p[ClutchParam.faces])):
         total += forces[k]
-    return total, p[CP_MUS] * p[CP_RM] * total, p[CP_MUD] * p[CP_RM] * total
+    return total, p[ClutchParam.mu_static] * p[ClutchParam.mean_radius] * total, p[ClutchParam.mu_dynamic] * p[ClutchParam.mean_radius] * total
 
 
 @inlined_kernel
 def split_torque(torque: float, forces: np.ndarray, total: float,
                  face_torque: np.ndarray, p: np.ndarray) -> None:
     """Distribute the clutch torque over the faces by their share of clamp force."""
-    n = int(p[CP_FACES])
+    n = int(p[ClutchParam.faces])
     for k in range(n):
         face_torque[k] = torque * forces[k] / total if total > 0.0 else 0.0
 
@@ -148,3 +136,38 @@ def ideal_capacity(c: ClutchParams, f_in: float, dynamic: bool = True) -> float:
     """faces x mu x F x r_m: the capacity without guide friction (for tests, KPIs)."""
     mu = c.mu_dynamic if dynamic else c.mu_static
     return c.faces * mu * f_in * c.mean_radius
+
+
+@inlined_kernel
+def clutch_step(xc: np.ndarray, xl: np.ndarray, demand: float, t1: float, t2: float,
+                cd: ClutchData, dt: float) -> None:
+    """Actuator, axial chain, Karnopp torque (eq. 25) and the two clutch inertias over dt.
+
+    demand: actuator position demand 0..1; t1: crank coupling torque on the primary,
+    t2: input coupling torque on the secondary (N*m); losses into the ledger xl.
+    """
+    p = cd.p
+    xc[ClutchState.position] = actuator_step(xc[ClutchState.position], demand, p, dt)
+    f_in = clamp_force(xc[ClutchState.position], cd)
+    forces = xc[ClutchState.forces:ClutchState.forces + N_FACES_MAX]
+    face_t = xc[ClutchState.face_torque:ClutchState.face_torque + N_FACES_MAX]
+    axial_forces(f_in, face_t, forces, p)
+    total, t_s, t_d = capacities(forces, p)
+    w_p, w_s = xc[ClutchState.primary_speed], xc[ClutchState.secondary_speed]
+    slip = w_p - w_s
+    t_stick = stick_torque(t1, p[ClutchParam.primary_inertia], -t2, p[ClutchParam.secondary_inertia], 1.0)
+    tc, stuck = karnopp(slip, t_stick, t_s, t_d, p[ClutchParam.stick_band])
+    if total <= 0.0:
+        tc, stuck = 0.0, False
+    w_p_new = w_p + dt * (t1 - tc) / p[ClutchParam.primary_inertia]
+    w_s_new = w_s + dt * (tc - t2) / p[ClutchParam.secondary_inertia]
+    slip_new = w_p_new - w_s_new
+    if stuck or (total > 0.0 and slip * slip_new < 0.0):
+        w_p_new, w_s_new, loss = lock_speeds(w_p_new, p[ClutchParam.primary_inertia], w_s_new, p[ClutchParam.secondary_inertia], 1.0)
+        xl[Ledger.clutch] += loss
+    if not stuck:
+        xl[Ledger.clutch] += tc * 0.5 * (slip + slip_new) * dt
+    xc[ClutchState.primary_speed] = w_p_new
+    xc[ClutchState.secondary_speed] = w_s_new
+    xc[ClutchState.torque] = tc
+    split_torque(tc, forces, total, face_t, p)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant import engine as E
+from plant.layout import size_of
 from plant.params import PlantParams
 
 
@@ -34,20 +35,20 @@ class EngineCommand:
     load: float = 0.0
 
     def vector(self) -> np.ndarray:
-        u = np.zeros(E.ENGINE_INPUTS.size)
-        u[E.U_THROTTLE] = self.throttle
-        u[E.U_RETARD] = self.retard
-        u[E.U_CUT] = self.cut
-        u[E.U_EM] = self.em_demand
-        u[E.U_ETURBO] = self.eturbo
-        u[E.U_WG] = self.wastegate
-        u[E.U_LOAD] = self.load
+        u = np.zeros(size_of(E.EngineIn))
+        u[E.EngineIn.throttle] = self.throttle
+        u[E.EngineIn.retard] = self.retard
+        u[E.EngineIn.cut] = self.cut
+        u[E.EngineIn.em_demand] = self.em_demand
+        u[E.EngineIn.eturbo] = self.eturbo
+        u[E.EngineIn.wastegate] = self.wastegate
+        u[E.EngineIn.load] = self.load
         return u
 
 
 @dataclass(frozen=True)
 class Trace:
-    """Recorded engine outputs: ``out[k, ENGINE_OUTPUTS slot]`` at times ``t``."""
+    """Recorded engine outputs: ``out[k, EngineOut slot]`` at times ``t``."""
 
     t: np.ndarray
     out: np.ndarray
@@ -77,14 +78,14 @@ def fixed_speed_cycle(params: PlantParams, omega: float, cmd: EngineCommand,
     n = int(round(720.0 / step_deg))
     # settle until the air path and all latches are steady (at least 0.5 s)
     n_settle = max(settle_cycles * n, int(0.5 / dt))
-    scratch = np.zeros((1, E.ENGINE_OUTPUTS.size))
+    scratch = np.zeros((1, size_of(E.EngineOut)))
     E.engine_record(x, u, data.p, data.pe, data.tables, dt, True, n_settle, scratch)
     # restart the crank angle at 0 so the record starts at cylinder 1 gas-exchange TDC
     E.engine_record(x, u, data.p, data.pe, data.tables, dt, True,
-                    _steps_to_zero(x[E.S_THETA], omega, dt), scratch)
-    hist = np.zeros((n, E.ENGINE_OUTPUTS.size))
+                    _steps_to_zero(x[E.EngineState.theta], omega, dt), scratch)
+    hist = np.zeros((n, size_of(E.EngineOut)))
     E.engine_record(x, u, data.p, data.pe, data.tables, dt, True, 1, hist)
-    return Trace(t=dt * np.arange(n), out=hist, n_cyl=int(data.p[E.P_NCYL]))
+    return Trace(t=dt * np.arange(n), out=hist, n_cyl=int(data.p[E.EngineParam.cylinders]))
 
 
 def _steps_to_zero(theta: float, omega: float, dt: float) -> int:
@@ -98,14 +99,14 @@ def inertia_run(params: PlantParams, omega0: float, cmd: EngineCommand,
     """The engine accelerates a rigidly coupled load inertia (kg*m^2) from omega0."""
     data = E.pack_engine(params)
     p = data.p.copy()
-    p[E.P_J] += load_inertia
+    p[E.EngineParam.crank_inertia] += load_inertia
     x = E.new_engine_state()
     E.engine_initialize(x, data, omega0, cmd.throttle)
     n = int(duration / (dt * every))
-    hist = np.zeros((n, E.ENGINE_OUTPUTS.size))
+    hist = np.zeros((n, size_of(E.EngineOut)))
     E.engine_record(x, cmd.vector(), p, data.pe, data.tables, dt, False, every, hist)
     t = dt * every * np.arange(1, n + 1)
-    return Trace(t=t, out=hist, n_cyl=int(p[E.P_NCYL]))
+    return Trace(t=t, out=hist, n_cyl=int(p[E.EngineParam.cylinders]))
 
 
 def throttle_step(params: PlantParams, omega: float, before: EngineCommand,
@@ -117,10 +118,10 @@ def throttle_step(params: PlantParams, omega: float, before: EngineCommand,
     E.engine_initialize(x, data, omega, before.throttle)
     n1 = int(round(t_step / (dt * every)))
     n2 = int(round((duration - t_step) / (dt * every)))
-    h1 = np.zeros((n1, E.ENGINE_OUTPUTS.size))
-    h2 = np.zeros((n2, E.ENGINE_OUTPUTS.size))
+    h1 = np.zeros((n1, size_of(E.EngineOut)))
+    h2 = np.zeros((n2, size_of(E.EngineOut)))
     E.engine_record(x, before.vector(), data.p, data.pe, data.tables, dt, True, every, h1)
     E.engine_record(x, after.vector(), data.p, data.pe, data.tables, dt, True, every, h2)
     hist = np.vstack([h1, h2])
     t = dt * every * np.arange(1, n1 + n2 + 1)
-    return Trace(t=t, out=hist, n_cyl=int(data.p[E.P_NCYL]))
+    return Trace(t=t, out=hist, n_cyl=int(data.p[E.EngineParam.cylinders]))

@@ -17,35 +17,25 @@ import math
 import numpy as np
 
 from plant.jit import kernel
-from plant.layout import Layout
+from plant.layout import pack, param_layout
 from plant.params import EMotorParams
 
-EMOTOR_PARAMS = Layout("emotor_params", (
-    ("t_max", 1),      # N*m at the crank, motoring
-    ("p_max", 1),      # W, motoring
-    ("t_gen", 1),      # N*m at the crank, generating (positive number)
-    ("p_gen", 1),      # W, generating (positive number)
-    ("w_max", 1),      # rad/s at the crank: motor speed limit / ratio
-    ("tau", 1),        # s, torque response PT1
+# every scalar of the motor's parameter section by its TOML name, then the values
+# reflected to the crankshaft through the gear stage
+MotorParam = param_layout("MotorParam", (EMotorParams,), derived=(
+    "crank_max_torque",            # N*m at the crank, motoring
+    "crank_max_generator_torque",  # N*m at the crank, generating (positive number)
+    "crank_max_speed",             # rad/s at the crank: motor speed limit / ratio
 ))
-EP_T_MAX = EMOTOR_PARAMS.t_max
-EP_P_MAX = EMOTOR_PARAMS.p_max
-EP_T_GEN = EMOTOR_PARAMS.t_gen
-EP_P_GEN = EMOTOR_PARAMS.p_gen
-EP_W_MAX = EMOTOR_PARAMS.w_max
-EP_TAU = EMOTOR_PARAMS.tau
 
 
 def pack_emotor(m: EMotorParams) -> np.ndarray:
-    """Motor parameters reflected to the crankshaft, as a float64 vector."""
-    pe = np.zeros(EMOTOR_PARAMS.size)
-    pe[EP_T_MAX] = m.max_torque * m.gear_ratio
-    pe[EP_P_MAX] = m.max_power
-    pe[EP_T_GEN] = m.max_generator_torque * m.gear_ratio
-    pe[EP_P_GEN] = m.max_generator_power
-    pe[EP_W_MAX] = m.max_speed / m.gear_ratio
-    pe[EP_TAU] = m.time_constant
-    return pe
+    """Motor parameters, the limits reflected to the crankshaft, as a float64 vector."""
+    return pack(MotorParam, (m,), {
+        "crank_max_torque": m.max_torque * m.gear_ratio,
+        "crank_max_generator_torque": m.max_generator_torque * m.gear_ratio,
+        "crank_max_speed": m.max_speed / m.gear_ratio,
+    })
 
 
 def reflected_inertia(m: EMotorParams) -> float:
@@ -59,12 +49,12 @@ def emotor_available(omega: float, pe: np.ndarray, generating: bool) -> float:
 
     omega: crank speed in rad/s (>= 0). Thesis Fig. 31 shape.
     """
-    if omega >= pe[EP_W_MAX]:
+    if omega >= pe[MotorParam.crank_max_speed]:
         return 0.0
     if generating:
-        t_lim, p_lim = pe[EP_T_GEN], pe[EP_P_GEN]
+        t_lim, p_lim = pe[MotorParam.crank_max_generator_torque], pe[MotorParam.max_generator_power]
     else:
-        t_lim, p_lim = pe[EP_T_MAX], pe[EP_P_MAX]
+        t_lim, p_lim = pe[MotorParam.crank_max_torque], pe[MotorParam.max_power]
     if omega * t_lim > p_lim:
         return p_lim / omega
     return t_lim
@@ -84,7 +74,7 @@ def emotor_step(torque: float, demand: float, omega: float, pe: np.ndarray,
 @kernel
 def emotor_lag(pe: np.ndarray, dt: float) -> float:
     """PT1 factor 1 - exp(-dt/tau) of the motor's torque response for step dt."""
-    return 1.0 - math.exp(-dt / pe[EP_TAU])
+    return 1.0 - math.exp(-dt / pe[MotorParam.time_constant])
 
 
 @kernel

@@ -37,42 +37,36 @@ import numpy as np
 
 from plant.emotor import emotor_advance, emotor_lag, pack_emotor, reflected_inertia
 from plant.jit import inlined_kernel, kernel
-from plant.layout import Layout
+from plant.layout import N_CYL_MAX, pack, param_layout, size_of, state_layout
 from plant.tables import bracket, interp1_clamped, interp2_clamped, lookup1, lookup2
-from plant.params import EngineParams, PlantParams, firing_tdc_angles
+from plant.params import (EngineCombustion, EngineDelays, EngineGeometry, EngineInterventions,
+                          EngineParams, EngineTorque, PlantParams, firing_tdc_angles)
 
 FOUR_PI = 4.0 * math.pi
-N_CYL_MAX = 12
 N_AVG_BINS = 120          # 720 deg / 6 deg: resolution of the averaged speed
 AVG_BIN = FOUR_PI / N_AVG_BINS
 W_STICK = 0.5             # rad/s, Karnopp stick band of the crank at standstill
 
-# --- scalar parameters ------------------------------------------------------
-ENGINE_PARAMS = Layout("engine_params", (
-    ("n_cyl", 1), ("r", 1), ("lam", 1), ("area", 1), ("v_c", 1), ("v_s", 1),
-    ("m_osc", 1), ("j_crank", 1),
-    ("poly_n", 1), ("p_amb", 1), ("p_man_closed", 1), ("p_man_wot", 1),
-    ("p_boost_max", 1), ("tc_peak", 1), ("phi_max", 1), ("w_fire_min", 1),
-    ("fr_ref", 1), ("w_rated", 1), ("fr_speed_share", 1), ("fr_static", 1),
-    ("tau_throttle", 1), ("k_fill", 1), ("fill_load_factor", 1), ("tau_fill_max", 1),
-    ("tau_tc", 1), ("w_tc_ref", 1), ("tc_exp", 1), ("tau_tc_min", 1),
-    ("tau_tc_max", 1), ("tau_tc_wg", 1), ("tau_tc_e", 1),
-    ("w_rev_limit", 1), ("w_rev_hyst", 1), ("retard_max", 1),
+# --- parameters: every scalar of the engine's parameter sections, by its TOML name,
+# then what pack_engine derives from them
+ENGINE_SECTIONS = (EngineGeometry, EngineCombustion, EngineTorque, EngineDelays,
+                   EngineInterventions)
+EngineParam = param_layout("EngineParam", ENGINE_SECTIONS, derived=(
+    "crank_radius",        # m, half the stroke
+    "crank_ratio",         # 1, crank radius / conrod length (lambda)
+    "piston_area",         # m^2
+    "swept_volume",        # m^3 per cylinder
+    "clearance_volume",    # m^3 per cylinder
+    "oscillating_mass",    # kg per cylinder: piston + conrod's oscillating share
+    "crank_inertia",       # kg*m^2: crankshaft + P1 rotor reflected to the crank
+    "friction_reference",  # N*m, friction at full load and rated speed (eqs. 45-47)
+    "filling_constant",    # rad, 4 pi V_m / (eta_v V_d): intake filling time x speed
+    "retard_max",          # rad, last point of the retard efficiency curve
+    "turbo_torque_peak",   # N*m, largest turbo share of the map (at least 1)
 ))
-P = ENGINE_PARAMS
-P_NCYL, P_R, P_LAM, P_AREA, P_VC, P_VS = P.n_cyl, P.r, P.lam, P.area, P.v_c, P.v_s
-P_MOSC, P_J = P.m_osc, P.j_crank
-P_POLY, P_PAMB, P_PMAN0, P_PMAN1 = P.poly_n, P.p_amb, P.p_man_closed, P.p_man_wot
-P_PBOOST, P_TCPEAK, P_PHIMAX, P_WFIRE = P.p_boost_max, P.tc_peak, P.phi_max, P.w_fire_min
-P_FRREF, P_WRATED, P_FRSHARE, P_FRSTATIC = P.fr_ref, P.w_rated, P.fr_speed_share, P.fr_static
-P_TAUTH, P_KFILL, P_FILLLOAD, P_TAUFILLMAX = (P.tau_throttle, P.k_fill, P.fill_load_factor,
-                                             P.tau_fill_max)
-P_TAUTC, P_WTCREF, P_TCEXP, P_TAUTCMIN = P.tau_tc, P.w_tc_ref, P.tc_exp, P.tau_tc_min
-P_TAUTCMAX, P_TAUTCWG, P_TAUTCE = P.tau_tc_max, P.tau_tc_wg, P.tau_tc_e
-P_WREV, P_WREVHYST, P_RETMAX = P.w_rev_limit, P.w_rev_hyst, P.retard_max
 
 # --- state -----------------------------------------------------------------
-ENGINE_STATE = Layout("engine_state", (
+EngineState = state_layout("EngineState", (
     ("theta", 1),        # rad, crank angle in [0, 4 pi), 0 = cylinder 1 gas-exchange TDC
     ("omega", 1),        # rad/s, crank speed (instantaneous)
     ("time", 1),         # s, engine clock (for the 720 deg average)
@@ -91,14 +85,9 @@ ENGINE_STATE = Layout("engine_state", (
     ("comb_a", N_CYL_MAX),      # N*m/rad^2, eq. 37 a of the current combustion
     ("comb_b", N_CYL_MAX),      # 1/rad, eq. 37 b of the current combustion
 ))
-S = ENGINE_STATE
-S_THETA, S_OMEGA, S_TIME, S_THROTTLE = S.theta, S.omega, S.time, S.throttle
-S_MNA, S_MTC, S_MEM, S_CUTACC, S_REVCUT = S.m_na, S.m_tc, S.m_em, S.cut_acc, S.rev_cut
-S_AVGBIN, S_AVGTPREV, S_AVGT = S.avg_bin, S.avg_t_prev, S.avg_times
-S_CHARGE, S_P0, S_CMEAN, S_CA, S_CB = S.charge, S.p0, S.comb_mean, S.comb_a, S.comb_b
 
 # --- inputs ----------------------------------------------------------------
-ENGINE_INPUTS = Layout("engine_inputs", (
+EngineIn = state_layout("EngineIn", (
     ("throttle", 1),     # 1, throttle demand 0..1
     ("retard", 1),       # rad, ignition retard from base timing (>= 0)
     ("cut", 1),          # cylinders to cut per n_cyl firings (0..n_cyl, may be fractional)
@@ -107,12 +96,9 @@ ENGINE_INPUTS = Layout("engine_inputs", (
     ("wastegate", 1),    # 1, wastegate opening 0..1
     ("load", 1),         # N*m, external load torque on the crank (opposing rotation)
 ))
-U_THROTTLE, U_RETARD, U_CUT = ENGINE_INPUTS.throttle, ENGINE_INPUTS.retard, ENGINE_INPUTS.cut
-U_EM, U_ETURBO, U_WG, U_LOAD = (ENGINE_INPUTS.em_demand, ENGINE_INPUTS.eturbo,
-                                ENGINE_INPUTS.wastegate, ENGINE_INPUTS.load)
 
 # --- outputs (written every substep) ----------------------------------------
-ENGINE_OUTPUTS = Layout("engine_outputs", (
+EngineOut = state_layout("EngineOut", (
     ("theta", 1),        # rad, crank angle the torques below were evaluated at
     ("omega", 1),        # rad/s, crank speed at that angle
     ("m_mass", 1),       # N*m, oscillating-mass torque M_m (subtracted, eq. 51)
@@ -133,14 +119,10 @@ ENGINE_OUTPUTS = Layout("engine_outputs", (
     ("cyl_comb", N_CYL_MAX),
     ("cyl_p", N_CYL_MAX),       # Pa, cylinder pressure (motoring part)
 ))
-O = ENGINE_OUTPUTS
-O_THETA, O_OMEGA = O.theta, O.omega
-O_MMASS, O_MGAS, O_MCOMB, O_MFRIC, O_MENG, O_MEM = (O.m_mass, O.m_gas, O.m_comb,
-                                                   O.m_fric, O.m_eng, O.m_em)
-O_MIND, O_MEFF, O_MNA, O_MTC, O_WAVG, O_THROTTLE, O_PINT = (
-    O.m_ind, O.m_eff, O.m_na, O.m_tc, O.omega_avg, O.throttle, O.p_intake)
-O_CMASS, O_CGAS, O_CCOMB, O_CP = O.cyl_mass, O.cyl_gas, O.cyl_comb, O.cyl_p
 
+# PT1 factors of the fixed time constants for one substep dt (:func:`step_factors`),
+# computed once per tick by a caller running many substeps of one dt
+EngineTick = state_layout("EngineTick", (("throttle_lag", 1), ("motor_lag", 1)))
 
 class EngineTables(NamedTuple):
     """Array data of the engine kernel (SI units)."""
@@ -161,8 +143,8 @@ class EngineTables(NamedTuple):
 class EngineData(NamedTuple):
     """Everything the engine kernel needs besides state and inputs."""
 
-    p: np.ndarray           # ENGINE_PARAMS vector
-    pe: np.ndarray          # EMOTOR_PARAMS vector
+    p: np.ndarray           # EngineParam vector
+    pe: np.ndarray          # MotorParam vector
     tables: EngineTables
 
 
@@ -203,47 +185,26 @@ def build_maps(e: EngineParams) -> tuple[np.ndarray, ...]:
 def pack_engine(params: PlantParams) -> EngineData:
     """Pack validated parameters into the engine kernel's arrays."""
     e = params.engine
-    g, c, t, d, iv = e.geometry, e.combustion, e.torque, e.delays, e.interventions
-    p = np.zeros(ENGINE_PARAMS.size)
+    g, iv = e.geometry, e.interventions
     r = 0.5 * g.stroke
     area = 0.25 * math.pi * g.bore ** 2
     v_s = area * g.stroke
-    p[P_NCYL] = g.cylinders
-    p[P_R] = r
-    p[P_LAM] = r / g.conrod_length
-    p[P_AREA] = area
-    p[P_VS] = v_s
-    p[P_VC] = v_s / (g.compression_ratio - 1.0)
-    p[P_MOSC] = g.piston_mass + g.conrod_oscillating_mass
-    p[P_J] = g.inertia + reflected_inertia(params.emotor)
-    p[P_POLY] = c.polytropic_exponent
-    p[P_PAMB] = c.ambient_pressure
-    p[P_PMAN0] = c.manifold_pressure_closed
-    p[P_PMAN1] = c.manifold_pressure_wot
-    p[P_PBOOST] = c.boost_pressure_max
-    p[P_PHIMAX] = c.phi_max
-    p[P_WFIRE] = c.min_firing_speed
-    p[P_FRREF] = friction_reference(e)
-    p[P_WRATED] = t.rated_speed
-    p[P_FRSHARE] = t.friction_speed_share
-    p[P_FRSTATIC] = t.static_friction
-    p[P_TAUTH] = d.throttle_time_constant
-    # manifold filling: tau = V_m / (eta_v V_d omega / 4 pi)  (filling-emptying model)
-    p[P_KFILL] = FOUR_PI * d.manifold_volume_ratio / d.volumetric_efficiency
-    p[P_FILLLOAD] = d.filling_load_factor
-    p[P_TAUFILLMAX] = d.filling_time_constant_max
-    p[P_TAUTC] = d.turbo_time_constant
-    p[P_WTCREF] = d.turbo_reference_speed
-    p[P_TCEXP] = d.turbo_flow_exponent
-    p[P_TAUTCMIN] = d.turbo_time_constant_min
-    p[P_TAUTCMAX] = d.turbo_time_constant_max
-    p[P_TAUTCWG] = d.turbo_time_constant_wastegate
-    p[P_TAUTCE] = d.turbo_time_constant_eassist
-    p[P_WREV] = iv.rev_limit
-    p[P_WREVHYST] = iv.rev_limit_hysteresis
-    p[P_RETMAX] = iv.retard_efficiency.x[-1]
     map_w, map_th, map_na, map_tc, fl_na_ind, fl_eff = build_maps(e)
-    p[P_TCPEAK] = max(float(map_tc.max()), 1.0)
+    p = pack(EngineParam, (g, e.combustion, e.torque, e.delays, iv), {
+        "crank_radius": r,
+        "crank_ratio": r / g.conrod_length,
+        "piston_area": area,
+        "swept_volume": v_s,
+        "clearance_volume": v_s / (g.compression_ratio - 1.0),
+        "oscillating_mass": g.piston_mass + g.conrod_oscillating_mass,
+        "crank_inertia": g.inertia + reflected_inertia(params.emotor),
+        "friction_reference": friction_reference(e),
+        # manifold filling: tau = V_m / (eta_v V_d omega / 4 pi)  (filling-emptying model)
+        "filling_constant": FOUR_PI * e.delays.manifold_volume_ratio
+        / e.delays.volumetric_efficiency,
+        "retard_max": iv.retard_efficiency.x[-1],
+        "turbo_torque_peak": max(float(map_tc.max()), 1.0),
+    })
     delta = np.zeros(N_CYL_MAX)
     delta[:g.cylinders] = firing_tdc_angles(g)
     tables = EngineTables(
@@ -281,7 +242,7 @@ def pt1_advance(y: float, u: float, k: float) -> float:
 def step_factors(p: np.ndarray, pe: np.ndarray, dt: float) -> tuple[float, float]:
     """PT1 factors of the engine's fixed time constants for substep dt: (throttle
     actuator, e-motor). A caller running many substeps of one dt computes them once."""
-    return pt1_factor(p[P_TAUTH], dt), emotor_lag(pe, dt)
+    return pt1_factor(p[EngineParam.throttle_time_constant], dt), emotor_lag(pe, dt)
 
 
 @kernel
@@ -319,8 +280,8 @@ def cylinder_pressure(phi: float, s: float, p0: float, p: np.ndarray) -> float:
     """
     if phi <= math.pi or phi >= 3.0 * math.pi:
         return p0
-    v = p[P_VC] + p[P_AREA] * s
-    return p0 * ((p[P_VC] + p[P_VS]) / v) ** p[P_POLY]
+    v = p[EngineParam.clearance_volume] + p[EngineParam.piston_area] * s
+    return p0 * ((p[EngineParam.clearance_volume] + p[EngineParam.swept_volume]) / v) ** p[EngineParam.polytropic_exponent]
 
 
 @kernel
@@ -351,9 +312,9 @@ def friction_torque(m_ind: float, omega: float, fl_eff: float, p: np.ndarray) ->
     M_e = M_i - M_r solved in closed form; the load term is zero when M_e <= 0
     (motoring). M_r,ref is the friction at full load and rated speed.
     """
-    r = p[P_FRREF]
-    sn = p[P_FRSHARE]
-    m_r0 = r * sn * omega / p[P_WRATED]
+    r = p[EngineParam.friction_reference]
+    sn = p[EngineParam.friction_speed_share]
+    m_r0 = r * sn * omega / p[EngineParam.rated_speed]
     if m_ind <= m_r0 or fl_eff <= 0.0:
         return m_r0
     k = r * (1.0 - sn) / fl_eff
@@ -369,18 +330,18 @@ def turbo_time_constant(omega_avg: float, load: float, wastegate: float,
     T_tc at the reference speed and full load, clamped; an open wastegate blends to
     the faster dump constant, electric assist to the fastest one.
     """
-    flow = max(omega_avg / p[P_WTCREF], 1e-3) * max(load, 0.05)
-    tau = p[P_TAUTC] * flow ** (-p[P_TCEXP])
-    tau = min(p[P_TAUTCMAX], max(p[P_TAUTCMIN], tau))
-    tau = (1.0 - wastegate) * tau + wastegate * min(tau, p[P_TAUTCWG])
-    return (1.0 - eturbo) * tau + eturbo * min(tau, p[P_TAUTCE])
+    flow = max(omega_avg / p[EngineParam.turbo_reference_speed], 1e-3) * max(load, 0.05)
+    tau = p[EngineParam.turbo_time_constant] * flow ** (-p[EngineParam.turbo_flow_exponent])
+    tau = min(p[EngineParam.turbo_time_constant_max], max(p[EngineParam.turbo_time_constant_min], tau))
+    tau = (1.0 - wastegate) * tau + wastegate * min(tau, p[EngineParam.turbo_time_constant_wastegate])
+    return (1.0 - eturbo) * tau + eturbo * min(tau, p[EngineParam.turbo_time_constant_eassist])
 
 
 @kernel
 def filling_time_constant(omega_avg: float, load: float, p: np.ndarray) -> float:
     """Intake filling PT1 time constant, s: 4 pi V_m/(eta_v V_d omega), slower at low load."""
-    tau = p[P_KFILL] / max(omega_avg, 1.0) * (1.0 + p[P_FILLLOAD] * (1.0 - load))
-    return min(tau, p[P_TAUFILLMAX])
+    tau = p[EngineParam.filling_constant] / max(omega_avg, 1.0) * (1.0 + p[EngineParam.filling_load_factor] * (1.0 - load))
+    return min(tau, p[EngineParam.filling_time_constant_max])
 
 
 @kernel
@@ -403,13 +364,13 @@ def averaged_speed(x: np.ndarray) -> float:
     between the two bin-boundary crossings recorded then. Exact for any speed
     trace that is periodic over the window, and falls smoothly to 0 at a stall.
     """
-    k = int(x[S_AVGBIN])
-    frac = (x[S_THETA] - k * AVG_BIN) / AVG_BIN
-    t_next = x[S_AVGT + (k + 1) % N_AVG_BINS]
-    t_ago = x[S_AVGTPREV] + frac * (t_next - x[S_AVGTPREV])
-    span = x[S_TIME] - t_ago
+    k = int(x[EngineState.avg_bin])
+    frac = (x[EngineState.theta] - k * AVG_BIN) / AVG_BIN
+    t_next = x[EngineState.avg_times + (k + 1) % N_AVG_BINS]
+    t_ago = x[EngineState.avg_t_prev] + frac * (t_next - x[EngineState.avg_t_prev])
+    span = x[EngineState.time] - t_ago
     if span <= 1e-9:
-        return x[S_OMEGA]
+        return x[EngineState.omega]
     return FOUR_PI / span
 
 
@@ -417,15 +378,15 @@ def averaged_speed(x: np.ndarray) -> float:
 def _record_crossings(x: np.ndarray, th_old: float, th_new: float, t_old: float,
                       dt: float) -> None:
     """Record the times theta crossed 6 deg bin boundaries in (th_old, th_new]."""
-    k = int(x[S_AVGBIN])
+    k = int(x[EngineState.avg_bin])
     boundary = (k + 1) * AVG_BIN
     while th_new >= boundary:
         t_cross = t_old + dt * (boundary - th_old) / (th_new - th_old)
         k = (k + 1) % N_AVG_BINS
-        x[S_AVGTPREV] = x[S_AVGT + k]
-        x[S_AVGT + k] = t_cross
+        x[EngineState.avg_t_prev] = x[EngineState.avg_times + k]
+        x[EngineState.avg_times + k] = t_cross
         boundary += AVG_BIN
-    x[S_AVGBIN] = k
+    x[EngineState.avg_bin] = k
 
 
 @kernel
@@ -435,12 +396,12 @@ def advance_crank_clock(x: np.ndarray, theta_new: float, dt: float) -> None:
     Records the 720 deg history for :func:`averaged_speed` and wraps theta to
     [0, 4 pi).
     """
-    _record_crossings(x, x[S_THETA], theta_new, x[S_TIME], dt)
+    _record_crossings(x, x[EngineState.theta], theta_new, x[EngineState.time], dt)
     if theta_new >= FOUR_PI:
         theta_new -= FOUR_PI
-        x[S_AVGBIN] = int(theta_new / AVG_BIN) % N_AVG_BINS
-    x[S_THETA] = theta_new
-    x[S_TIME] += dt
+        x[EngineState.avg_bin] = int(theta_new / AVG_BIN) % N_AVG_BINS
+    x[EngineState.theta] = theta_new
+    x[EngineState.time] += dt
 
 
 # ---------------------------------------------------------------------------
@@ -457,41 +418,41 @@ def _crossed(phi_old: float, dphi: float, mark: float) -> bool:
 @kernel
 def _intake_pressure(x: np.ndarray, load_na: float, p: np.ndarray) -> float:
     """Start-of-compression pressure, Pa: manifold pressure from NA load plus boost."""
-    boost = p[P_PBOOST] * min(1.0, max(0.0, x[S_MTC] / p[P_TCPEAK]))
-    return p[P_PMAN0] + (p[P_PMAN1] - p[P_PMAN0]) * load_na + boost
+    boost = p[EngineParam.boost_pressure_max] * min(1.0, max(0.0, x[EngineState.m_tc] / p[EngineParam.turbo_torque_peak]))
+    return p[EngineParam.manifold_pressure_closed] + (p[EngineParam.manifold_pressure_wot] - p[EngineParam.manifold_pressure_closed]) * load_na + boost
 
 
 @kernel
 def _fire(x: np.ndarray, i: int, u: np.ndarray, omega: float, omega_avg: float,
           p: np.ndarray, tb: EngineTables) -> None:
     """Decide cylinder i's combustion at its firing TDC and latch the pulse shape."""
-    n = p[P_NCYL]
+    n = p[EngineParam.cylinders]
     # rev limiter with hysteresis (fuel cut)
-    if omega > p[P_WREV]:
-        x[S_REVCUT] = 1.0
-    elif omega < p[P_WREV] - p[P_WREVHYST]:
-        x[S_REVCUT] = 0.0
-    cut_req = u[U_CUT]
+    if omega > p[EngineParam.rev_limit]:
+        x[EngineState.rev_cut] = 1.0
+    elif omega < p[EngineParam.rev_limit] - p[EngineParam.rev_limit_hysteresis]:
+        x[EngineState.rev_cut] = 0.0
+    cut_req = u[EngineIn.cut]
     if not (cut_req == cut_req):
         cut_req = 0.0
-    x[S_CUTACC] += min(n, max(0.0, cut_req)) / n
+    x[EngineState.cut_acc] += min(n, max(0.0, cut_req)) / n
     skip = False
-    if x[S_CUTACC] >= 1.0 - 1e-9:
-        x[S_CUTACC] -= 1.0
+    if x[EngineState.cut_acc] >= 1.0 - 1e-9:
+        x[EngineState.cut_acc] -= 1.0
         skip = True
-    retard = u[U_RETARD]
+    retard = u[EngineIn.retard]
     if not (retard == retard):
         retard = 0.0
-    retard = min(p[P_RETMAX], max(0.0, retard))
+    retard = min(p[EngineParam.retard_max], max(0.0, retard))
     eff = interp1_clamped(tb.retard_x, tb.retard_y, retard)
-    b = 2.0 / (p[P_PHIMAX] + retard)            # eq. 44, peak moved by the retard
-    if skip or x[S_REVCUT] > 0.5 or omega_avg < p[P_WFIRE]:
+    b = 2.0 / (p[EngineParam.phi_max] + retard)            # eq. 44, peak moved by the retard
+    if skip or x[EngineState.rev_cut] > 0.5 or omega_avg < p[EngineParam.min_firing_speed]:
         mean = 0.0
     else:
-        mean = x[S_CHARGE + i] * eff
-    x[S_CMEAN + i] = mean
-    x[S_CB + i] = b
-    x[S_CA + i] = FOUR_PI * mean / pulse_integral(b)   # eq. 40 exact on 0..180 deg
+        mean = x[EngineState.charge + i] * eff
+    x[EngineState.comb_mean + i] = mean
+    x[EngineState.comb_b + i] = b
+    x[EngineState.comb_a + i] = FOUR_PI * mean / pulse_integral(b)   # eq. 40 exact on 0..180 deg
 
 
 # ---------------------------------------------------------------------------
@@ -499,55 +460,47 @@ def _fire(x: np.ndarray, i: int, u: np.ndarray, omega: float, omega_avg: float,
 # ---------------------------------------------------------------------------
 
 
-@kernel
-def engine_substep(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
-                   tb: EngineTables, dt: float, fixed_speed: bool,
-                   out: np.ndarray) -> None:
-    """Advance the engine by dt (s). Writes all torque components to ``out``.
-
-    x: ENGINE_STATE, u: ENGINE_INPUTS, p: ENGINE_PARAMS, pe: EMOTOR_PARAMS.
-    fixed_speed: a dynamometer holds omega (the load torque is then whatever it
-    takes); otherwise J(theta) domega/dt = M_eng + M_em - M_load (Lagrange, with the
-    angle-dependent oscillating inertia m s'^2).
-    """
-    k_throttle, k_em = step_factors(p, pe, dt)
-    engine_advance(x, u, p, pe, tb, dt, k_throttle, k_em, fixed_speed, out)
-
-
 @inlined_kernel
 def engine_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
                    tb: EngineTables, dt: float, k_throttle: float, k_em: float,
                    fixed_speed: bool, out: np.ndarray) -> None:
-    """:func:`engine_substep` with the PT1 factors of :func:`step_factors` (dt) given."""
-    n = int(p[P_NCYL])
-    theta = x[S_THETA]
-    omega = x[S_OMEGA]
+    """Advance the engine by dt (s). Writes all torque components to ``out``.
+
+    x: EngineState, u: EngineIn, p: EngineParam, pe: MotorParam; k_throttle, k_em:
+    the PT1 factors of :func:`step_factors` (dt). fixed_speed: a dynamometer holds
+    omega (the load torque is then whatever it takes); otherwise
+    J(theta) domega/dt = M_eng + M_em - M_load (Lagrange, with the angle-dependent
+    oscillating inertia m s'^2).
+    """
+    n = int(p[EngineParam.cylinders])
+    theta = x[EngineState.theta]
+    omega = x[EngineState.omega]
     omega_avg = averaged_speed(x)
 
     # --- air path: throttle PT1 -> maps -> filling PT1 / turbo PT1 -------------
-    x[S_THROTTLE] = pt1_advance(x[S_THROTTLE], _clip01(u[U_THROTTLE]), k_throttle)
-    thr = x[S_THROTTLE]
+    x[EngineState.throttle] = pt1_advance(x[EngineState.throttle], _clip01(u[EngineIn.throttle]), k_throttle)
+    thr = x[EngineState.throttle]
     # every map and full-load curve is over map_w: one bracket search for all
     iw, fw = bracket(tb.map_w, omega_avg)
     jt, ft = bracket(tb.map_th, thr)
     m_na_map = lookup2(tb.map_na, iw, fw, jt, ft)
     m_tc_map = lookup2(tb.map_tc, iw, fw, jt, ft)
     fl_na = lookup1(tb.fl_na_ind, iw, fw)
-    wastegate = _clip01(u[U_WG])
-    eturbo = _clip01(u[U_ETURBO])
-    load_na = min(1.0, max(0.0, x[S_MNA] / fl_na))
-    x[S_MNA] = pt1(x[S_MNA], m_na_map, filling_time_constant(omega_avg, load_na, p), dt)
+    wastegate = _clip01(u[EngineIn.wastegate])
+    eturbo = _clip01(u[EngineIn.eturbo])
+    load_na = min(1.0, max(0.0, x[EngineState.m_na] / fl_na))
+    x[EngineState.m_na] = pt1(x[EngineState.m_na], m_na_map, filling_time_constant(omega_avg, load_na, p), dt)
     m_tc_target = m_tc_map * (1.0 - wastegate)
     tau_tc = turbo_time_constant(omega_avg, load_na, wastegate, eturbo, p)
-    if m_tc_target < x[S_MTC]:
+    if m_tc_target < x[EngineState.m_tc]:
         # boost falls: the diverter (blow-off) valve of a turbo petrol engine dumps it
         # as fast as an open wastegate when the throttle closes
-        tau_tc = min(tau_tc, p[P_TAUTCWG])
-    x[S_MTC] = pt1(x[S_MTC], m_tc_target, tau_tc, dt)
-    x[S_MEM] = emotor_advance(x[S_MEM], u[U_EM], omega, pe, k_em)
+        tau_tc = min(tau_tc, p[EngineParam.turbo_time_constant_wastegate])
+    x[EngineState.m_tc] = pt1(x[EngineState.m_tc], m_tc_target, tau_tc, dt)
+    x[EngineState.m_em] = emotor_advance(x[EngineState.m_em], u[EngineIn.em_demand], omega, pe, k_em)
 
     # --- cylinder-resolved torques at the current crank angle ------------------
-    r, lam, m_osc = p[P_R], p[P_LAM], p[P_MOSC]
+    r, lam, m_osc = p[EngineParam.crank_radius], p[EngineParam.crank_ratio], p[EngineParam.oscillating_mass]
     m_mass = 0.0
     m_gas = 0.0
     m_comb = 0.0
@@ -563,17 +516,17 @@ def engine_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
         cs = cos_t * tb.cos_delta[i] + sin_t * tb.sin_delta[i]
         s, ds, dds = slider_crank_sc(sn, cs, r, lam)
         tm = m_osc * ds * dds * omega * omega           # eq. 31 via eqs. 49-50
-        pc = cylinder_pressure(phi, s, x[S_P0 + i], p)
-        tg = (pc - p[P_PAMB]) * p[P_AREA] * ds         # eq. 36, crankcase at ambient
-        tcb = combustion_torque(phi, x[S_CA + i], x[S_CB + i])
-        out[O_CMASS + i] = tm
-        out[O_CGAS + i] = tg
-        out[O_CCOMB + i] = tcb
-        out[O_CP + i] = pc
+        pc = cylinder_pressure(phi, s, x[EngineState.p0 + i], p)
+        tg = (pc - p[EngineParam.ambient_pressure]) * p[EngineParam.piston_area] * ds         # eq. 36, crankcase at ambient
+        tcb = combustion_torque(phi, x[EngineState.comb_a + i], x[EngineState.comb_b + i])
+        out[EngineOut.cyl_mass + i] = tm
+        out[EngineOut.cyl_gas + i] = tg
+        out[EngineOut.cyl_comb + i] = tcb
+        out[EngineOut.cyl_p + i] = pc
         m_mass += tm
         m_gas += tg
         m_comb += tcb
-        m_ind += x[S_CMEAN + i]
+        m_ind += x[EngineState.comb_mean + i]
         j_osc += m_osc * ds * ds
     fl_eff = lookup1(tb.fl_eff, iw, fw)
     m_fric = friction_torque(m_ind, omega_avg, fl_eff, p)
@@ -583,12 +536,12 @@ def engine_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
     if fixed_speed:
         omega_new = omega
     else:
-        drive = m_eng + x[S_MEM] - u[U_LOAD]
-        if omega < W_STICK and abs(drive) <= p[P_FRSTATIC]:
+        drive = m_eng + x[EngineState.m_em] - u[EngineIn.load]
+        if omega < W_STICK and abs(drive) <= p[EngineParam.static_friction]:
             omega_new = 0.0                             # Karnopp: stuck
         else:
-            fr = m_fric if omega > W_STICK else p[P_FRSTATIC]
-            omega_new = omega + dt * (drive - fr) / (p[P_J] + j_osc)
+            fr = m_fric if omega > W_STICK else p[EngineParam.static_friction]
+            omega_new = omega + dt * (drive - fr) / (p[EngineParam.crank_inertia] + j_osc)
             if omega_new < 0.0 or not (omega_new == omega_new):
                 omega_new = 0.0                         # an engine does not run backwards
     theta_new = theta + omega_new * dt
@@ -600,29 +553,29 @@ def engine_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
         if phi < 0.0:
             phi += FOUR_PI
         if _crossed(phi, dphi, math.pi):
-            x[S_CHARGE + i] = (x[S_MNA] + x[S_MTC]) / n
-            x[S_P0 + i] = _intake_pressure(x, load_na, p)
+            x[EngineState.charge + i] = (x[EngineState.m_na] + x[EngineState.m_tc]) / n
+            x[EngineState.p0 + i] = _intake_pressure(x, load_na, p)
         if _crossed(phi, dphi, 2.0 * math.pi):
             _fire(x, i, u, omega_new, omega_avg, p, tb)
 
     advance_crank_clock(x, theta_new, dt)
-    x[S_OMEGA] = omega_new
+    x[EngineState.omega] = omega_new
 
-    out[O_THETA] = theta
-    out[O_OMEGA] = omega
-    out[O_MMASS] = m_mass
-    out[O_MGAS] = m_gas
-    out[O_MCOMB] = m_comb
-    out[O_MFRIC] = m_fric if omega > 0.0 else 0.0
-    out[O_MENG] = m_eng - out[O_MFRIC]
-    out[O_MEM] = x[S_MEM]
-    out[O_MIND] = m_ind
-    out[O_MEFF] = m_ind - m_fric
-    out[O_MNA] = x[S_MNA]
-    out[O_MTC] = x[S_MTC]
-    out[O_WAVG] = omega_avg
-    out[O_THROTTLE] = thr
-    out[O_PINT] = _intake_pressure(x, load_na, p)
+    out[EngineOut.theta] = theta
+    out[EngineOut.omega] = omega
+    out[EngineOut.m_mass] = m_mass
+    out[EngineOut.m_gas] = m_gas
+    out[EngineOut.m_comb] = m_comb
+    out[EngineOut.m_fric] = m_fric if omega > 0.0 else 0.0
+    out[EngineOut.m_eng] = m_eng - out[EngineOut.m_fric]
+    out[EngineOut.m_em] = x[EngineState.m_em]
+    out[EngineOut.m_ind] = m_ind
+    out[EngineOut.m_eff] = m_ind - m_fric
+    out[EngineOut.m_na] = x[EngineState.m_na]
+    out[EngineOut.m_tc] = x[EngineState.m_tc]
+    out[EngineOut.omega_avg] = omega_avg
+    out[EngineOut.throttle] = thr
+    out[EngineOut.p_intake] = _intake_pressure(x, load_na, p)
 
 
 @kernel
@@ -641,7 +594,7 @@ def engine_run(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
 
 
 def new_engine_state() -> np.ndarray:
-    return np.zeros(ENGINE_STATE.size)
+    return np.zeros(size_of(EngineState))
 
 
 def engine_initialize(x: np.ndarray, data: EngineData, omega0: float,
@@ -653,32 +606,32 @@ def engine_initialize(x: np.ndarray, data: EngineData, omega0: float,
     without start-up transients.
     """
     p, tb = data.p, data.tables
-    n = int(p[P_NCYL])
+    n = int(p[EngineParam.cylinders])
     x[:] = 0.0
-    x[S_THETA] = theta0 % FOUR_PI
-    x[S_OMEGA] = max(0.0, omega0)
-    x[S_THROTTLE] = throttle0
+    x[EngineState.theta] = theta0 % FOUR_PI
+    x[EngineState.omega] = max(0.0, omega0)
+    x[EngineState.throttle] = throttle0
     w_hist = max(omega0, 1e-3)
     m_na = interp2_clamped(tb.map_w, tb.map_th, tb.map_na, omega0, throttle0)
     m_tc = interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, omega0, throttle0)
-    x[S_MNA] = m_na
-    x[S_MTC] = m_tc
-    k = int(x[S_THETA] / AVG_BIN)
+    x[EngineState.m_na] = m_na
+    x[EngineState.m_tc] = m_tc
+    k = int(x[EngineState.theta] / AVG_BIN)
     for j in range(N_AVG_BINS):
-        back = (x[S_THETA] - j * AVG_BIN) % FOUR_PI
-        x[S_AVGT + j] = -back / w_hist
-    x[S_AVGBIN] = k
-    x[S_AVGTPREV] = x[S_AVGT + k] - FOUR_PI / w_hist
+        back = (x[EngineState.theta] - j * AVG_BIN) % FOUR_PI
+        x[EngineState.avg_times + j] = -back / w_hist
+    x[EngineState.avg_bin] = k
+    x[EngineState.avg_t_prev] = x[EngineState.avg_times + k] - FOUR_PI / w_hist
     fl_na = interp1_clamped(tb.map_w, tb.fl_na_ind, omega0)
     load_na = min(1.0, max(0.0, m_na / fl_na))
-    firing = omega0 >= p[P_WFIRE]
-    b = 2.0 / p[P_PHIMAX]
+    firing = omega0 >= p[EngineParam.min_firing_speed]
+    b = 2.0 / p[EngineParam.phi_max]
     for i in range(n):
-        x[S_CHARGE + i] = (m_na + m_tc) / n if firing else 0.0
-        x[S_P0 + i] = _intake_pressure(x, load_na, p)
-        x[S_CMEAN + i] = x[S_CHARGE + i]
-        x[S_CB + i] = b
-        x[S_CA + i] = FOUR_PI * x[S_CMEAN + i] / pulse_integral(b)
+        x[EngineState.charge + i] = (m_na + m_tc) / n if firing else 0.0
+        x[EngineState.p0 + i] = _intake_pressure(x, load_na, p)
+        x[EngineState.comb_mean + i] = x[EngineState.charge + i]
+        x[EngineState.comb_b + i] = b
+        x[EngineState.comb_a + i] = FOUR_PI * x[EngineState.comb_mean + i] / pulse_integral(b)
 
 
 @numba.njit(cache=True)

@@ -2,12 +2,12 @@
 
 Each :class:`Signal` has a name, an SI unit, a physical range and a description;
 its index in the plant's input or output vector comes from the registry order,
-via :class:`plant.layout.Layout`, so kernels use ``U_THROTTLE`` rather than
-``u[0]``. The CAN server maps these names to DBC signals (the DBC does the
-scaling to rpm, %, mA on the bus).
+as a member of the :data:`Input` and :data:`Output` layouts, so kernels write
+``u[Input.throttle]`` rather than ``u[0]``. The CAN server maps these names to DBC
+signals (the DBC does the scaling to rpm, %, mA on the bus).
 
 Inputs are clipped to their range and NaN is replaced by the signal's default
-before they reach the physics (:func:`sanitize_inputs`).
+before they reach the physics (the plant tick does it, from INPUT_LO/HI/DEFAULT).
 """
 
 from __future__ import annotations
@@ -17,10 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant.layout import Layout
+from plant.layout import N_FACES_MAX, N_RAILS, state_layout
 
 RAILS = ("a", "b", "c", "d")
-N_FACES_MAX = 8          # clutch plate pairs the registry has slots for
+assert len(RAILS) == N_RAILS
 
 
 @dataclass(frozen=True)
@@ -113,8 +113,8 @@ FAULT_NAMES = {FAULT_INTERLOCK: "interlock", FAULT_ENGINE_STALL: "engine_stall",
                FAULT_OVERSPEED: "overspeed", FAULT_DOG_CLASH: "dog_clash",
                FAULT_LOW_LINE_PRESSURE: "low_line_pressure"}
 
-INPUT_LAYOUT = Layout("plant_inputs", tuple((s.name, 1) for s in INPUTS))
-OUTPUT_LAYOUT = Layout("plant_outputs", tuple((s.name, 1) for s in OUTPUTS))
+Input = state_layout("Input", ((s.name, 1) for s in INPUTS))
+Output = state_layout("Output", ((s.name, 1) for s in OUTPUTS))
 INPUT_INDEX = {s.name: i for i, s in enumerate(INPUTS)}
 OUTPUT_INDEX = {s.name: i for i, s in enumerate(OUTPUTS)}
 INPUT_LO = np.array([s.lo for s in INPUTS])
@@ -128,15 +128,3 @@ def input_signal(name: str) -> Signal:
 
 def output_signal(name: str) -> Signal:
     return OUTPUTS[OUTPUT_INDEX[name]]
-
-
-def sanitize_inputs(u: np.ndarray) -> np.ndarray:
-    """Clip inputs to their ranges and replace non-finite values by defaults, in place.
-
-    Returns a boolean mask of the inputs that had to be changed.
-    """
-    bad = ~np.isfinite(u)
-    u[bad] = INPUT_DEFAULT[bad]
-    clipped = (u < INPUT_LO) | (u > INPUT_HI)
-    np.clip(u, INPUT_LO, INPUT_HI, out=u)
-    return bad | clipped

@@ -39,7 +39,9 @@ import numpy as np
 from plant import signals as S
 from plant.errors import PlantError
 from plant.params import PlantParams, TransmissionParams
-from plant.plant import X_WCS, X_WIN, OperatingPoint, Plant
+from plant.clutch import ClutchState
+from plant.plant import OperatingPoint, Plant
+from plant.transmission import TransState
 
 SIGNIFICANT_DIGITS = 5
 MAX_PHASE_TIME = 1.0      # s, budget for reaching cone contact and again for synchronising
@@ -134,8 +136,8 @@ def _reference_plant(params: PlantParams, upshift_from: int) -> Plant:
     plant.initialize(OperatingPoint(gear=0, vehicle_speed=speed, engine_speed=w_ref,
                                     clutch_closed=False, throttle=0.0))
     # just out of gear g: the input side still turns at gear g's speed
-    plant.xd[X_WIN] = w_ref
-    plant.xd[X_WCS] = w_ref
+    plant.x.trans[TransState.input_speed] = w_ref
+    plant.x.clutch[ClutchState.secondary_speed] = w_ref
     plant.set_inputs(line_valve=t.sync_reference_line_current, clutch_demand=0.0,
                      throttle=0.0)
     g = upshift_from          # 0-based index of the new gear g+1

@@ -43,35 +43,31 @@ from typing import NamedTuple
 
 import numpy as np
 
-from plant.friction import ground_friction
-from plant.jit import kernel
-from plant.layout import Layout
-from plant.tables import interp1_clamped
+from plant import signals
+from plant.friction import ground_friction, karnopp, lock_speeds, stick_torque
+from plant.jit import inlined_kernel, kernel
+from plant.layout import N_RAILS, pack, param_layout, state_layout
+from plant.ledger import Ledger
 from plant.params import DrivelineParams, TransmissionParams
+from plant.tables import interp1_clamped
 
-N_RAILS = 4
 N_GEARS_MAX = 8
 V_STICK = 1e-3       # m/s, Karnopp stick band of the rails
+CLASH_SLIP = 20.0    # rad/s at the idler (~190 rpm): above, back-tapered dog teeth ratchet (clash)
 
-TRANS_PARAMS = Layout("transmission_params", (
-    ("n_gears", 1), ("pump_flow", 1), ("c_line", 1), ("k_reg", 1), ("p_relief", 1),
-    ("tau_valve", 1), ("q_valve", 1), ("k_valve", 1), ("c_ch", 1), ("area", 1),
-    ("m_sleeve", 1), ("f_static", 1), ("f_dynamic", 1), ("f_detent", 1),
-    ("x_free", 1), ("x_block", 1), ("x_dog", 1), ("x_end", 1),
-    ("k_contact", 1), ("d_contact", 1), ("f_presync", 1), ("mu_dog", 1), ("r_dog", 1),
-    ("static_ratio", 1), ("sync_band", 1),
-    ("j_in", 1), ("j_out", 1), ("i_fd", 1), ("c_drag", 1),
+# every scalar of the transmission's parameter section by its TOML name, then what
+# pack_transmission derives (the driveline values the gearbox needs keep their names)
+TransParam = param_layout("TransParam", (TransmissionParams,), derived=(
+    "n_gears",
+    "input_inertia",       # kg*m^2: input shaft + idlers reflected (1/r^2)
+    "output_inertia",      # kg*m^2: output shaft + differential reflected
+    "final_drive_ratio",   # 1
+    "input_drag",          # N*m*s/rad, viscous drag on the input side
 ))
-T = TRANS_PARAMS
-TP_NG, TP_QPUMP, TP_CLINE, TP_KREG, TP_PRELIEF = T.n_gears, T.pump_flow, T.c_line, T.k_reg, T.p_relief
-TP_TAUV, TP_QV, TP_KV, TP_CCH, TP_AREA = T.tau_valve, T.q_valve, T.k_valve, T.c_ch, T.area
-TP_M, TP_FS, TP_FD, TP_FDET = T.m_sleeve, T.f_static, T.f_dynamic, T.f_detent
-TP_XFREE, TP_XBLOCK, TP_XDOG, TP_XEND = T.x_free, T.x_block, T.x_dog, T.x_end
-TP_KC, TP_DC, TP_FPRE, TP_MUDOG, TP_RDOG = T.k_contact, T.d_contact, T.f_presync, T.mu_dog, T.r_dog
-TP_SRATIO, TP_SBAND = T.static_ratio, T.sync_band
-TP_JIN, TP_JOUT, TP_IFD, TP_CDRAG = T.j_in, T.j_out, T.i_fd, T.c_drag
 
-TRANS_STATE = Layout("transmission_state", (
+TransState = state_layout("TransState", (
+    ("input_speed", 1),     # rad/s, input side (input shaft + idlers)
+    ("output_speed", 1),    # rad/s, output side (output shaft, hubs, differential)
     ("p_line", 1),          # Pa
     ("low_p_time", 1),      # s, time the line has been below half its setpoint
     ("owner", 1),           # rail out of neutral (-1: none)
@@ -87,11 +83,15 @@ TRANS_STATE = Layout("transmission_state", (
     ("cmd_plus", N_RAILS),  # Pa
     ("indexed", N_RAILS),   # 1 once the ring has indexed (synchronised) this engagement
 ))
-TS = TRANS_STATE
-TS_PLINE, TS_LOWP, TS_OWNER, TS_ENGAGED, TS_TDOG = TS.p_line, TS.low_p_time, TS.owner, TS.engaged, TS.dog_torque
-TS_SSLIP, TS_STORQUE = TS.sync_slip, TS.sync_torque
-TS_X, TS_V, TS_PM, TS_PP, TS_IDX = TS.x, TS.v, TS.p_minus, TS.p_plus, TS.indexed
-TS_CM, TS_CP = TS.cmd_minus, TS.cmd_plus
+
+# work values of one tick: constant over its substeps (inputs and dt are), set once
+# by tick_constants; the cone forces are recomputed every substep
+TransTick = state_layout("TransTick", (
+    ("valve_lag", 1),           # 1 - exp(-dt/tau_valve): the valves' PT1 factor
+    ("p_set", 1),               # Pa, line pressure setpoint at the line current
+    ("p_valve", 2 * N_RAILS),   # Pa, each valve's characteristic at its current
+    ("f_axial", N_RAILS),       # N, axial force on each rail's cone, this substep
+))
 
 
 class TransmissionData(NamedTuple):
@@ -109,37 +109,16 @@ class TransmissionData(NamedTuple):
 
 def pack_transmission(t: TransmissionParams, d: DrivelineParams) -> TransmissionData:
     n = len(d.gear_ratios)
-    p = np.zeros(TRANS_PARAMS.size)
-    p[TP_NG] = n
-    p[TP_QPUMP] = t.pump_flow
-    p[TP_CLINE] = t.line_compliance
-    p[TP_KREG] = t.line_regulator_gain
-    p[TP_PRELIEF] = t.line_relief_pressure
-    p[TP_TAUV] = t.valve_time_constant
-    p[TP_QV] = t.valve_max_flow
-    p[TP_KV] = t.valve_conductance
-    p[TP_CCH] = t.chamber_compliance
-    p[TP_AREA] = t.piston_area
-    p[TP_M] = t.sleeve_mass
-    p[TP_FS] = t.fork_friction_static
-    p[TP_FD] = t.fork_friction_dynamic
-    p[TP_FDET] = t.detent_force
-    p[TP_XFREE] = t.free_travel
-    p[TP_XBLOCK] = t.block_position
-    p[TP_XDOG] = t.dog_position
-    p[TP_XEND] = t.end_position
-    p[TP_KC] = t.contact_stiffness
-    p[TP_DC] = t.contact_damping
-    p[TP_FPRE] = t.presync_force
-    p[TP_MUDOG] = t.dog_friction
-    p[TP_RDOG] = t.dog_radius
-    p[TP_SRATIO] = t.cone_friction_static_ratio
-    p[TP_SBAND] = t.sync_stick_band
     ratio = np.asarray(d.gear_ratios, dtype=float)
-    p[TP_JIN] = d.input_shaft_inertia + float(np.sum(np.asarray(d.idler_inertias) / ratio ** 2))
-    p[TP_JOUT] = d.output_shaft_inertia + d.differential_inertia / d.final_drive_ratio ** 2
-    p[TP_IFD] = d.final_drive_ratio
-    p[TP_CDRAG] = d.input_drag
+    p = pack(TransParam, (t,), {
+        "n_gears": n,
+        "input_inertia": d.input_shaft_inertia
+        + float(np.sum(np.asarray(d.idler_inertias) / ratio ** 2)),
+        "output_inertia": d.output_shaft_inertia
+        + d.differential_inertia / d.final_drive_ratio ** 2,
+        "final_drive_ratio": d.final_drive_ratio,
+        "input_drag": d.input_drag,
+    })
     gear_of = -np.ones(2 * N_RAILS)
     for g in range(n):
         gear_of[2 * t.gear_rail[g] + (1 if t.gear_side[g] > 0 else 0)] = g
@@ -178,9 +157,9 @@ def line_setpoint(i_line: float, td: TransmissionData) -> float:
 def line_pressure_advance(p_line: float, p_set: float, q_use: float, p: np.ndarray,
                           dt: float) -> float:
     """:func:`line_pressure_step` with the setpoint p_set = :func:`line_setpoint` given."""
-    q_reg = p[TP_KREG] * max(0.0, p_line - p_set)
-    p_new = p_line + dt * (p[TP_QPUMP] - q_use - q_reg) / p[TP_CLINE]
-    return min(p[TP_PRELIEF], max(0.0, p_new))
+    q_reg = p[TransParam.line_regulator_gain] * max(0.0, p_line - p_set)
+    p_new = p_line + dt * (p[TransParam.pump_flow] - q_use - q_reg) / p[TransParam.line_compliance]
+    return min(p[TransParam.line_relief_pressure], max(0.0, p_new))
 
 
 @kernel
@@ -212,15 +191,15 @@ def valve_command_advance(cmd: float, p_valve: float, p_line: float, lag: float)
 def valve_flow(p_ch: float, cmd: float, p: np.ndarray) -> float:
     """Flow into the chamber (m^3/s): conductance x (command - chamber pressure), clipped
     to the valve's flow limit. Negative flow vents to tank."""
-    q = p[TP_KV] * (cmd - p_ch)
-    return min(p[TP_QV], max(-p[TP_QV], q))
+    q = p[TransParam.valve_conductance] * (cmd - p_ch)
+    return min(p[TransParam.valve_max_flow], max(-p[TransParam.valve_max_flow], q))
 
 
 @kernel
 def chamber_step(p_ch: float, q_valve: float, q_piston: float, p: np.ndarray,
                  dt: float) -> float:
     """Chamber pressure after dt: C_ch dp/dt = Q_valve - Q_piston, never below 0."""
-    return max(0.0, p_ch + dt * (q_valve - q_piston) / p[TP_CCH])
+    return max(0.0, p_ch + dt * (q_valve - q_piston) / p[TransParam.chamber_compliance])
 
 
 # ---------------------------------------------------------------------------
@@ -231,18 +210,18 @@ def chamber_step(p_ch: float, q_valve: float, q_piston: float, p: np.ndarray,
 @kernel
 def detent_force(x: float, p: np.ndarray) -> float:
     """Three-notch detent (neutral, both gears): -F sin(2 pi x / x_end), N."""
-    if abs(x) >= p[TP_XEND]:
+    if abs(x) >= p[TransParam.end_position]:
         return 0.0
-    return -p[TP_FDET] * math.sin(2.0 * math.pi * x / p[TP_XEND])
+    return -p[TransParam.detent_force] * math.sin(2.0 * math.pi * x / p[TransParam.end_position])
 
 
 @kernel
 def stop_force(x: float, v: float, limit: float, p: np.ndarray) -> float:
     """Penalty contact of a stop at +-limit (N, pushes back towards the inside)."""
     if x > limit:
-        return -max(0.0, p[TP_KC] * (x - limit) + p[TP_DC] * v)
+        return -max(0.0, p[TransParam.contact_stiffness] * (x - limit) + p[TransParam.contact_damping] * v)
     if x < -limit:
-        return max(0.0, p[TP_KC] * (-limit - x) - p[TP_DC] * v)
+        return max(0.0, p[TransParam.contact_stiffness] * (-limit - x) - p[TransParam.contact_damping] * v)
     return 0.0
 
 
@@ -253,11 +232,11 @@ def cone_axial_force(xs: float, vs: float, indexed: bool, p: np.ndarray) -> floa
     Presync force between free travel and the ring; a stiff chamfer contact at the
     blocking position while the ring has not indexed; nothing once indexed.
     """
-    if xs <= p[TP_XFREE] or indexed:
+    if xs <= p[TransParam.free_travel] or indexed:
         return 0.0
-    f = p[TP_FPRE]
-    if xs > p[TP_XBLOCK]:
-        f += max(0.0, p[TP_KC] * (xs - p[TP_XBLOCK]) + p[TP_DC] * vs)
+    f = p[TransParam.presync_force]
+    if xs > p[TransParam.block_position]:
+        f += max(0.0, p[TransParam.contact_stiffness] * (xs - p[TransParam.block_position]) + p[TransParam.contact_damping] * vs)
     return f
 
 
@@ -272,7 +251,7 @@ def sleeve_step(x: float, v: float, f_drive: float, f_static: float, f_dynamic: 
     fr, stuck = ground_friction(v, f_drive, f_static, f_dynamic, V_STICK)
     if stuck:
         return x, 0.0
-    v_new = v + dt * (f_drive + fr) / p[TP_M]
+    v_new = v + dt * (f_drive + fr) / p[TransParam.sleeve_mass]
     if v != 0.0 and v_new * v < 0.0 and abs(f_drive) <= f_static:
         v_new = 0.0                 # friction stops the sleeve within this step
     return x + v_new * dt, v_new
@@ -288,16 +267,220 @@ def sleeve_held(v: float, f_bound: float, f_static: float) -> bool:
     return abs(v) <= V_STICK and f_bound * (1.0 + 1e-9) <= f_static
 
 
+@kernel
+def tick_constants(tk: np.ndarray, u: np.ndarray, td: TransmissionData, dt: float) -> None:
+    """The hydraulics' values that only depend on the (sanitized) plant inputs u and
+    dt, constant over a tick: the valves' PT1 factor, the line setpoint and each
+    valve's characteristic at its current. The substeps then use exactly the values
+    they used to compute each time."""
+    tk[TransTick.valve_lag] = 1.0 - math.exp(-dt / td.p[TransParam.valve_time_constant])
+    tk[TransTick.p_set] = line_setpoint(u[signals.Input.line_valve], td)
+    for k in range(2 * N_RAILS):
+        tk[TransTick.p_valve + k] = valve_pressure(u[signals.Input.valve_a_minus + k], td)
+
+
+@kernel
+def _chambers_idle(xt: np.ndarray, tk: np.ndarray, r: int, p_line: float) -> bool:
+    """True if rail r's hydraulics are at rest: both valves asking for 0 Pa, commands
+    and chamber pressures 0, piston still, line not negative. Then every term of its
+    update below is exactly 0 and the update can be skipped (no flow, nothing drawn)."""
+    return (tk[TransTick.p_valve + 2 * r] == 0.0 and tk[TransTick.p_valve + 2 * r + 1] == 0.0
+            and xt[TransState.cmd_minus + r] == 0.0 and xt[TransState.cmd_plus + r] == 0.0 and xt[TransState.p_minus + r] == 0.0
+            and xt[TransState.p_plus + r] == 0.0 and xt[TransState.v + r] == 0.0 and p_line >= 0.0)
+
+
+@inlined_kernel
+def hydraulics_step(xt: np.ndarray, tk: np.ndarray, p: np.ndarray, dt: float) -> None:
+    """Chamber pressures of all rails, then the line pressure they draw from, over dt.
+
+    tk: TransTick with this tick's constants (:func:`tick_constants`); p: TransParam.
+    """
+    p_line = xt[TransState.p_line]
+    area = p[TransParam.piston_area]
+    q_use = 0.0
+    lag = tk[TransTick.valve_lag]
+    for r in range(N_RAILS):
+        v = xt[TransState.v + r]
+        if _chambers_idle(xt, tk, r, p_line):
+            continue
+        xt[TransState.cmd_minus + r] = valve_command_advance(xt[TransState.cmd_minus + r], tk[TransTick.p_valve + 2 * r], p_line, lag)
+        xt[TransState.cmd_plus + r] = valve_command_advance(xt[TransState.cmd_plus + r], tk[TransTick.p_valve + 2 * r + 1], p_line,
+                                              lag)
+        q_m = valve_flow(xt[TransState.p_minus + r], xt[TransState.cmd_minus + r], p)
+        q_p = valve_flow(xt[TransState.p_plus + r], xt[TransState.cmd_plus + r], p)
+        xt[TransState.p_minus + r] = chamber_step(xt[TransState.p_minus + r], q_m, -area * v, p, dt)
+        xt[TransState.p_plus + r] = chamber_step(xt[TransState.p_plus + r], q_p, area * v, p, dt)
+        q_use += max(0.0, q_m) + max(0.0, q_p)
+    p_set = tk[TransTick.p_set]
+    xt[TransState.p_line] = line_pressure_advance(p_line, p_set, q_use, p, dt)
+    if p_set > 0.0 and xt[TransState.p_line] < 0.5 * p_set:
+        xt[TransState.low_p_time] += dt
+    else:
+        xt[TransState.low_p_time] = 0.0
+
+
+@kernel
+def _contact_gear(xt: np.ndarray, r: int, td: TransmissionData) -> int:
+    """Gear (0-based) on the side of neutral rail r's sleeve is on, or -1."""
+    x = xt[TransState.x + r]
+    if x == 0.0:
+        return -1
+    return int(td.gear_of[2 * r + (1 if x > 0.0 else 0)])
+
+
+@inlined_kernel
+def gearbox_step(xt: np.ndarray, xl: np.ndarray, t2: float, t_ds: float,
+                 f_axial: np.ndarray, td: TransmissionData, dt: float) -> None:
+    """Input and output side over dt, coupled by the engaged dog teeth (rigid) or the
+    cone in contact (Karnopp); t2: input coupling torque, t_ds: each driveshaft's."""
+    p = td.p
+    j_in, j_out = p[TransParam.input_inertia], p[TransParam.output_inertia]
+    w_in, w_out = xt[TransState.input_speed], xt[TransState.output_speed]
+    t_drag = p[TransParam.input_drag] * w_in
+    t_a = t2 - t_drag
+    t_b = -2.0 * t_ds / p[TransParam.final_drive_ratio]
+    engaged = int(xt[TransState.engaged]) - 1
+    gear = engaged
+    t_c = 0.0
+    stuck = False
+    dog = engaged >= 0
+    if dog:
+        t_c = stick_torque(t_a, j_in, t_b, j_out, td.ratio[engaged])
+        stuck = True
+    else:
+        owner = int(xt[TransState.owner])
+        if owner >= 0:
+            gear = _contact_gear(xt, owner, td)
+            if gear >= 0 and f_axial[owner] > 0.0:
+                r = td.ratio[gear]
+                cap = td.cone_gain[gear] * f_axial[owner]
+                slip = w_in / r - w_out
+                t_st = stick_torque(t_a, j_in, t_b, j_out, r)
+                t_c, stuck = karnopp(slip, t_st, cap * p[TransParam.cone_friction_static_ratio], cap, p[TransParam.sync_stick_band])
+            else:
+                gear = -1
+    if gear < 0:
+        xt[TransState.input_speed] = w_in + dt * t_a / j_in
+        xt[TransState.output_speed] = w_out + dt * t_b / j_out
+        xt[TransState.sync_slip] = 0.0
+        xt[TransState.sync_torque] = 0.0
+        xt[TransState.dog_torque] = 0.0
+    else:
+        r = td.ratio[gear]
+        slip = w_in / r - w_out
+        w_in_new = w_in + dt * (t_a - t_c / r) / j_in
+        w_out_new = w_out + dt * (t_b + t_c) / j_out
+        slip_new = w_in_new / r - w_out_new
+        if stuck or slip * slip_new < 0.0:
+            w_in_new, w_out_new, loss = lock_speeds(w_in_new, j_in, w_out_new, j_out, r)
+            if dog:
+                xl[Ledger.dog_engagement] += loss
+            else:
+                xl[Ledger.synchronizers] += loss
+        if not stuck:
+            xl[Ledger.synchronizers] += t_c * 0.5 * (slip + slip_new) * dt
+        xt[TransState.input_speed] = w_in_new
+        xt[TransState.output_speed] = w_out_new
+        xt[TransState.sync_slip] = 0.0 if dog else w_in_new / r - w_out_new
+        xt[TransState.sync_torque] = 0.0 if dog else t_c
+        xt[TransState.dog_torque] = t_c if dog else 0.0
+    xl[Ledger.gearbox_drag] += t_drag * w_in * dt
+
+
+@inlined_kernel
+def rails_step(xt: np.ndarray, xl: np.ndarray, f_axial: np.ndarray,
+               td: TransmissionData, dt: float) -> None:
+    """Sleeve dynamics, interlock, ring indexing and dog engagement of every rail."""
+    p = td.p
+    area = p[TransParam.piston_area]
+    owner = int(xt[TransState.owner])
+    engaged = int(xt[TransState.engaged]) - 1
+    for r in range(N_RAILS):
+        x, v = xt[TransState.x + r], xt[TransState.v + r]
+        side = 1.0 if x >= 0.0 else -1.0
+        pinned = owner >= 0 and owner != r
+        f_p = area * (xt[TransState.p_plus + r] - xt[TransState.p_minus + r])
+        f_end = stop_force(x, v, p[TransParam.end_position], p)
+        f_cone = side * f_axial[r]
+        f_pin = stop_force(x, v, p[TransParam.free_travel], p) if pinned else 0.0     # interlock pin
+        if pinned and abs(x) > p[TransParam.free_travel] + 5e-5:
+            xl[Ledger.faults] = float(int(xl[Ledger.faults]) | signals.FAULT_INTERLOCK)
+        f_s, f_d = p[TransParam.fork_friction_static], p[TransParam.fork_friction_dynamic]
+        if engaged >= 0 and int(td.rail[engaged]) == r:
+            lock = p[TransParam.dog_friction] * abs(xt[TransState.dog_torque]) / p[TransParam.dog_radius]
+            f_s += lock
+            f_d += lock
+        if sleeve_held(v, abs(f_p) + p[TransParam.detent_force] + abs(f_end) + abs(f_cone) + abs(f_pin), f_s):
+            # at rest and held by rail friction whatever the detent (|F| <= f_detent)
+            # adds: sleeve_step's stuck branch, without evaluating the detent's sine
+            xt[TransState.v + r] = 0.0
+        else:
+            f = f_p + detent_force(x, p) + f_end - f_cone
+            if pinned:
+                f += f_pin
+            xt[TransState.x + r], xt[TransState.v + r] = sleeve_step(x, v, f, f_s, f_d, p, dt)
+        x = xt[TransState.x + r]
+        # ownership of the interlock: first rail out of neutral
+        if owner < 0 and abs(x) > p[TransParam.free_travel]:
+            owner = r
+        elif owner == r and abs(x) <= p[TransParam.free_travel]:
+            owner = -1
+        if abs(x) <= p[TransParam.free_travel]:
+            xt[TransState.indexed + r] = 0.0
+    xt[TransState.owner] = float(owner)
+    _engagement(xt, xl, td)
+
+
+@inlined_kernel
+def _engagement(xt: np.ndarray, xl: np.ndarray, td: TransmissionData) -> None:
+    """Ring indexing at synchronism, dog engagement and disengagement by position."""
+    p = td.p
+    owner = int(xt[TransState.owner])
+    engaged = int(xt[TransState.engaged]) - 1
+    if owner < 0:
+        xt[TransState.engaged] = 0.0
+        return
+    gear = _contact_gear(xt, owner, td)
+    xs = abs(xt[TransState.x + owner])
+    if gear < 0:
+        xt[TransState.engaged] = 0.0
+        return
+    slip = xt[TransState.input_speed] / td.ratio[gear] - xt[TransState.output_speed]
+    if xs > p[TransParam.free_travel] and abs(slip) <= p[TransParam.sync_stick_band]:
+        xt[TransState.indexed + owner] = 1.0                      # ring indexes: no more blocking
+    if xs >= p[TransParam.dog_position]:
+        if engaged != gear:
+            if abs(slip) > CLASH_SLIP or xt[TransState.indexed + owner] < 0.5:
+                xl[Ledger.faults] = float(int(xl[Ledger.faults]) | signals.FAULT_DOG_CLASH)
+            xt[TransState.indexed + owner] = 1.0
+        xt[TransState.engaged] = float(gear + 1)
+    else:
+        xt[TransState.engaged] = 0.0
+
+
+@inlined_kernel
+def cone_forces(xt: np.ndarray, td: TransmissionData, out: np.ndarray) -> None:
+    """Axial force on each rail's synchronizer cone (N) from its sleeve's travel."""
+    p = td.p
+    for r in range(N_RAILS):
+        x, v = xt[TransState.x + r], xt[TransState.v + r]
+        side = 1.0 if x >= 0.0 else -1.0
+        out[r] = cone_axial_force(abs(x), side * v, xt[TransState.indexed + r] > 0.5, p)
+
+
 def transmission_initialize(x: np.ndarray, td: TransmissionData, gear: int,
-                            p_line: float) -> None:
-    """Neutral or gear `gear` (1..n) engaged, line at p_line, chambers empty."""
+                            p_line: float, w_in: float, w_out: float) -> None:
+    """Neutral or gear `gear` (1..n) engaged, line at p_line, chambers empty, input
+    and output side at w_in and w_out (rad/s)."""
     x[:] = 0.0
-    x[TS_PLINE] = p_line
-    x[TS_OWNER] = -1.0
-    x[TS_ENGAGED] = float(gear)
+    x[TransState.input_speed] = w_in
+    x[TransState.output_speed] = w_out
+    x[TransState.p_line] = p_line
+    x[TransState.owner] = -1.0
+    x[TransState.engaged] = float(gear)
     if gear > 0:
         g = gear - 1
         r = int(td.rail[g])
-        x[TS_X + r] = td.side[g] * td.p[TP_XEND]
-        x[TS_IDX + r] = 1.0
-        x[TS_OWNER] = float(r)
+        x[TransState.x + r] = td.side[g] * td.p[TransParam.end_position]
+        x[TransState.indexed + r] = 1.0
+        x[TransState.owner] = float(r)

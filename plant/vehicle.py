@@ -22,52 +22,39 @@ from typing import NamedTuple
 
 import numpy as np
 
-from plant.jit import kernel
-from plant.layout import Layout
-from plant.params import DrivelineParams, VehicleParams
+from plant.friction import ground_friction
+from plant.jit import inlined_kernel, kernel
+from plant.layout import pack, param_layout, state_layout
+from plant.ledger import Ledger
+from plant.params import VehicleParams
 
 V_STICK = 1e-3      # m/s, Karnopp band of the body
 W_STICK = 1e-3      # rad/s, Karnopp band of a braked wheel
 
-VEHICLE_PARAMS = Layout("vehicle_params", (
-    ("mass", 1), ("m_eq", 1), ("g", 1), ("wheelbase", 1), ("h_cg", 1), ("rear_share", 1),
-    ("r_w", 1), ("j_wr", 1), ("aero", 1), ("f_r", 1), ("c_kappa", 1), ("mu", 1),
-    ("sigma", 1), ("v_low", 1), ("brake_max", 1), ("brake_front", 1),
-    ("k_ds", 1), ("d_ds", 1), ("i_fd", 1),
+# every scalar of the vehicle's parameter section by its TOML name, then derived values
+VehicleParam = param_layout("VehicleParam", (VehicleParams,), derived=(
+    "equivalent_mass",   # kg, body mass + front wheels' inertia / r^2
+    "aero_factor",       # kg/m, 1/2 rho CdA
 ))
-V = VEHICLE_PARAMS
-VP_M, VP_MEQ, VP_G, VP_L, VP_H, VP_SHARE = V.mass, V.m_eq, V.g, V.wheelbase, V.h_cg, V.rear_share
-VP_RW, VP_JW, VP_AERO, VP_FR, VP_CK, VP_MU = V.r_w, V.j_wr, V.aero, V.f_r, V.c_kappa, V.mu
-VP_SIGMA, VP_VLOW, VP_BMAX, VP_BFRONT = V.sigma, V.v_low, V.brake_max, V.brake_front
-VP_KDS, VP_DDS, VP_IFD = V.k_ds, V.d_ds, V.i_fd
+
+VehicleState = state_layout("VehicleState", (
+    ("wheel_speed_l", 1), ("wheel_speed_r", 1),   # rad/s, rear wheels
+    ("slip_l", 1), ("slip_r", 1),                 # 1, longitudinal tyre slip
+    ("speed", 1),                                 # m/s, body
+    ("distance", 1),                              # m travelled
+    ("accel", 1),                                 # m/s^2, body, last substep
+))
 
 
 class VehicleData(NamedTuple):
     p: np.ndarray
 
 
-def pack_vehicle(v: VehicleParams, d: DrivelineParams) -> VehicleData:
-    p = np.zeros(VEHICLE_PARAMS.size)
-    p[VP_M] = v.mass
-    p[VP_MEQ] = v.mass + 2.0 * v.front_wheel_inertia / v.wheel_radius ** 2
-    p[VP_G] = v.gravity
-    p[VP_L] = v.wheelbase
-    p[VP_H] = v.cg_height
-    p[VP_SHARE] = v.rear_axle_share
-    p[VP_RW] = v.wheel_radius
-    p[VP_JW] = v.rear_wheel_inertia
-    p[VP_AERO] = 0.5 * v.air_density * v.drag_area
-    p[VP_FR] = v.rolling_resistance
-    p[VP_CK] = v.slip_stiffness
-    p[VP_MU] = v.peak_friction
-    p[VP_SIGMA] = v.relaxation_length
-    p[VP_VLOW] = v.low_speed_damping_speed
-    p[VP_BMAX] = v.brake_torque_max
-    p[VP_BFRONT] = v.brake_front_share
-    p[VP_KDS] = d.driveshaft_stiffness
-    p[VP_DDS] = d.driveshaft_damping
-    p[VP_IFD] = d.final_drive_ratio
-    return VehicleData(p=p)
+def pack_vehicle(v: VehicleParams) -> VehicleData:
+    return VehicleData(p=pack(VehicleParam, (v,), {
+        "equivalent_mass": v.mass + 2.0 * v.front_wheel_inertia / v.wheel_radius ** 2,
+        "aero_factor": 0.5 * v.air_density * v.drag_area,
+    }))
 
 
 @kernel
@@ -75,29 +62,24 @@ def tyre_force(kappa: float, fz: float, p: np.ndarray) -> float:
     """Longitudinal tyre force (N): mu Fz tanh(C_kappa kappa / (mu Fz))."""
     if fz <= 0.0:
         return 0.0
-    f_max = p[VP_MU] * fz
-    return f_max * math.tanh(p[VP_CK] * kappa / f_max)
-
-
-@kernel
-def slip_step(kappa: float, v_slip: float, v: float, p: np.ndarray, dt: float) -> float:
-    """Transient slip after dt: sigma dk/dt + max(|v|, v_low) k = v_slip (exact PT1)."""
-    return slip_advance(kappa, v_slip, v, p, slip_decay(v, p, dt))
+    f_max = p[VehicleParam.peak_friction] * fz
+    return f_max * math.tanh(p[VehicleParam.slip_stiffness] * kappa / f_max)
 
 
 @kernel
 def slip_decay(v: float, p: np.ndarray, dt: float) -> float:
     """exp(-dt max(|v|, v_low) / sigma): the slip PT1's decay over dt at body speed v,
     the same for both wheels."""
-    vr = max(abs(v), p[VP_VLOW])
-    return math.exp(-dt * vr / p[VP_SIGMA])
+    vr = max(abs(v), p[VehicleParam.low_speed_damping_speed])
+    return math.exp(-dt * vr / p[VehicleParam.relaxation_length])
 
 
 @kernel
 def slip_advance(kappa: float, v_slip: float, v: float, p: np.ndarray,
                  decay: float) -> float:
-    """:func:`slip_step` with its decay = :func:`slip_decay` (v, dt) given."""
-    vr = max(abs(v), p[VP_VLOW])
+    """The transient slip after dt, sigma dk/dt + max(|v|, v_low) k = v_slip (exact PT1),
+    with its decay = :func:`slip_decay` (v, dt) given."""
+    vr = max(abs(v), p[VehicleParam.low_speed_damping_speed])
     target = v_slip / vr
     return target + (kappa - target) * decay
 
@@ -106,7 +88,7 @@ def slip_advance(kappa: float, v_slip: float, v: float, p: np.ndarray,
 def rear_wheel_load(a_x: float, grade: float, p: np.ndarray) -> float:
     """Normal load of one rear wheel (N), static share plus load transfer m a h / L."""
     cos_g = 1.0 / math.sqrt(1.0 + grade * grade)
-    fz = p[VP_M] * (p[VP_G] * cos_g * p[VP_SHARE] + a_x * p[VP_H] / p[VP_L])
+    fz = p[VehicleParam.mass] * (p[VehicleParam.gravity] * cos_g * p[VehicleParam.rear_axle_share] + a_x * p[VehicleParam.cg_height] / p[VehicleParam.wheelbase])
     return max(0.0, 0.5 * fz)
 
 
@@ -118,18 +100,82 @@ def road_forces(v: float, grade: float, brake: float, p: np.ndarray) -> tuple[fl
     """
     sin_g = grade / math.sqrt(1.0 + grade * grade)
     cos_g = 1.0 / math.sqrt(1.0 + grade * grade)
-    f_aero = p[VP_AERO] * v * abs(v)
-    f_grade = p[VP_M] * p[VP_G] * sin_g
-    f_coulomb = (p[VP_FR] * p[VP_M] * p[VP_G] * cos_g
-                 + brake * p[VP_BMAX] * p[VP_BFRONT] / p[VP_RW])
+    f_aero = p[VehicleParam.aero_factor] * v * abs(v)
+    f_grade = p[VehicleParam.mass] * p[VehicleParam.gravity] * sin_g
+    f_coulomb = (p[VehicleParam.rolling_resistance] * p[VehicleParam.mass] * p[VehicleParam.gravity] * cos_g
+                 + brake * p[VehicleParam.brake_torque_max] * p[VehicleParam.brake_front_share] / p[VehicleParam.wheel_radius])
     return f_aero + f_grade, f_coulomb
 
 
 def steady_top_speed(p: np.ndarray, wheel_power: float) -> float:
     """Speed (m/s) where wheel power equals aero + rolling losses on the flat (closed form
     root of P = (1/2 rho CdA v^2 + f_r m g) v)."""
-    a = p[VP_AERO]
-    b = p[VP_FR] * p[VP_M] * p[VP_G]
+    a = p[VehicleParam.aero_factor]
+    b = p[VehicleParam.rolling_resistance] * p[VehicleParam.mass] * p[VehicleParam.gravity]
     roots = np.roots([a, 0.0, b, -wheel_power])
     real = roots[np.abs(roots.imag) < 1e-9].real
     return float(real[real > 0][0])
+
+
+@inlined_kernel
+def rear_wheel_step(w: float, kappa: float, v: float, fz: float, t_ds: float, t_brake: float,
+                decay: float, p: np.ndarray,
+                dt: float) -> tuple[float, float, float, float, float]:
+    """One rear wheel over dt: tyre slip and force, brake (Karnopp against ground), speed.
+
+    decay: :func:`plant.vehicle.slip_decay` (v, dt). Returns (kappa, tyre force N,
+    wheel speed rad/s, brake energy J, tyre slip energy J).
+    """
+    kappa = slip_advance(kappa, w * p[VehicleParam.wheel_radius] - v, v, p, decay)
+    f_x = tyre_force(kappa, fz, p)
+    t_other = t_ds - f_x * p[VehicleParam.wheel_radius]
+    fr, stuck = ground_friction(w, t_other, t_brake, t_brake, W_STICK)
+    w_new = 0.0 if stuck else w + dt * (t_other + fr) / p[VehicleParam.rear_wheel_inertia]
+    if not stuck and w != 0.0 and w * w_new < 0.0 and abs(t_other) <= t_brake:
+        w_new = 0.0
+    e_brake = abs(fr) * abs(0.5 * (w + w_new)) * dt
+    e_tyre = f_x * (0.5 * (w + w_new) * p[VehicleParam.wheel_radius] - v) * dt
+    return kappa, f_x, w_new, e_brake, e_tyre
+
+
+@inlined_kernel
+def wheels_and_body_step(xv: np.ndarray, xl: np.ndarray, grade: float, brake: float,
+                         t_ds: float, vd: VehicleData, dt: float) -> None:
+    """Both rear wheels and the body over dt; brake and road losses into the ledger xl.
+
+    grade: road grade (rise/run); brake: pedal 0..1; t_ds: torque of each driveshaft.
+    """
+    p = vd.p
+    v = xv[VehicleState.speed]
+    fz = rear_wheel_load(xv[VehicleState.accel], grade, p)
+    t_brake = brake * p[VehicleParam.brake_torque_max] * (1.0 - p[VehicleParam.brake_front_share]) * 0.5
+    decay = slip_decay(v, p, dt)
+    k_l, f_l, w_l, eb_l, et_l = rear_wheel_step(xv[VehicleState.wheel_speed_l], xv[VehicleState.slip_l], v, fz, t_ds, t_brake, decay,
+                                            p, dt)
+    if xv[VehicleState.wheel_speed_r] == xv[VehicleState.wheel_speed_l] and xv[VehicleState.slip_r] == xv[VehicleState.slip_l]:
+        # same state, same driveshaft torque, load and brake: the right wheel's step is
+        # the left one's (the driveline is symmetric, so this is the usual case)
+        k_r, f_r, w_r, eb_r, et_r = k_l, f_l, w_l, eb_l, et_l
+    else:
+        k_r, f_r, w_r, eb_r, et_r = rear_wheel_step(xv[VehicleState.wheel_speed_r], xv[VehicleState.slip_r], v, fz, t_ds, t_brake,
+                                                decay, p, dt)
+    xv[VehicleState.slip_l], xv[VehicleState.wheel_speed_l], xv[VehicleState.slip_r], xv[VehicleState.wheel_speed_r] = k_l, w_l, k_r, w_r
+    xl[Ledger.brakes] += eb_l
+    xl[Ledger.tyre_slip] += et_l
+    xl[Ledger.brakes] += eb_r
+    xl[Ledger.tyre_slip] += et_r
+    f_x_total = 0.0 + f_l + f_r
+    f_road, f_coulomb = road_forces(v, grade, brake, p)
+    f_other = f_x_total - f_road
+    fr, stuck = ground_friction(v, f_other, f_coulomb, f_coulomb, V_STICK)
+    v_new = 0.0 if stuck else v + dt * (f_other + fr) / p[VehicleParam.equivalent_mass]
+    if not stuck and v != 0.0 and v * v_new < 0.0 and abs(f_other) <= f_coulomb:
+        v_new = 0.0
+    v_mid = 0.5 * (v + v_new)
+    f_aero_grade = f_road
+    xl[Ledger.aero] += p[VehicleParam.aero_factor] * v_mid * abs(v_mid) * v_mid * dt
+    xl[Ledger.grade_potential] += (f_aero_grade - p[VehicleParam.aero_factor] * v_mid * abs(v_mid)) * v_mid * dt
+    xl[Ledger.rolling] += abs(fr) * abs(v_mid) * dt
+    xv[VehicleState.accel] = (v_new - v) / dt
+    xv[VehicleState.speed] = v_new
+    xv[VehicleState.distance] += v_mid * dt

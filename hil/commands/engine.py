@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         if args.plot:
             _plot_inertia(args.plot, trace, args)
         print(f"accelerated {args.inertia} kg*m^2 from {args.speed:.0f} rpm to "
-              f"{trace[E.O_OMEGA][-1] / RPM:.0f} rpm in {trace.t[-1]:.2f} s -> {args.out}")
+              f"{trace[E.EngineOut.omega][-1] / RPM:.0f} rpm in {trace.t[-1]:.2f} s -> {args.out}")
         return 0
     trace = fixed_speed_cycle(params, omega, cmd)
     _write_cycle_csv(args.out, trace)
@@ -102,24 +102,24 @@ def run(args: argparse.Namespace) -> int:
 
 def _cycle_columns(trace: Trace) -> dict[str, np.ndarray]:
     n = trace.n_cyl
-    fric = trace[E.O_MFRIC]
-    cols: dict[str, np.ndarray] = {"crank_deg": np.degrees(trace[E.O_THETA])}
+    fric = trace[E.EngineOut.m_fric]
+    cols: dict[str, np.ndarray] = {"crank_deg": np.degrees(trace[E.EngineOut.theta])}
     for i in range(n):
-        mass = -trace.cylinders(E.O_CMASS)[:, i]
-        gas = trace.cylinders(E.O_CGAS)[:, i]
-        comb = trace.cylinders(E.O_CCOMB)[:, i]
+        mass = -trace.cylinders(E.EngineOut.cyl_mass)[:, i]
+        gas = trace.cylinders(E.EngineOut.cyl_gas)[:, i]
+        comb = trace.cylinders(E.EngineOut.cyl_comb)[:, i]
         cols[f"cyl{i + 1}_mass_Nm"] = mass
         cols[f"cyl{i + 1}_gas_Nm"] = gas
         cols[f"cyl{i + 1}_comb_Nm"] = comb
         cols[f"cyl{i + 1}_total_Nm"] = mass + gas + comb - fric / n
-        cols[f"cyl{i + 1}_pressure_bar"] = trace.cylinders(E.O_CP)[:, i] / 1e5
-    cols["mass_Nm"] = -trace[E.O_MMASS]
-    cols["gas_Nm"] = trace[E.O_MGAS]
-    cols["comb_Nm"] = trace[E.O_MCOMB]
+        cols[f"cyl{i + 1}_pressure_bar"] = trace.cylinders(E.EngineOut.cyl_p)[:, i] / 1e5
+    cols["mass_Nm"] = -trace[E.EngineOut.m_mass]
+    cols["gas_Nm"] = trace[E.EngineOut.m_gas]
+    cols["comb_Nm"] = trace[E.EngineOut.m_comb]
     cols["friction_Nm"] = fric
-    cols["engine_Nm"] = trace[E.O_MENG]
-    cols["emotor_Nm"] = trace[E.O_MEM]
-    cols["crank_total_Nm"] = trace[E.O_MENG] + trace[E.O_MEM]
+    cols["engine_Nm"] = trace[E.EngineOut.m_eng]
+    cols["emotor_Nm"] = trace[E.EngineOut.m_em]
+    cols["crank_total_Nm"] = trace[E.EngineOut.m_eng] + trace[E.EngineOut.m_em]
     return cols
 
 
@@ -138,12 +138,12 @@ def _write_csv(path: str, cols: dict[str, np.ndarray]) -> None:
 
 
 def _cycle_summary(trace: Trace, args: argparse.Namespace) -> str:
-    mean = float(np.mean(trace[E.O_MENG] + trace[E.O_MEM]))
-    lo = float(np.min(trace[E.O_MENG]))
-    hi = float(np.max(trace[E.O_MENG]))
+    mean = float(np.mean(trace[E.EngineOut.m_eng] + trace[E.EngineOut.m_em]))
+    lo = float(np.min(trace[E.EngineOut.m_eng]))
+    hi = float(np.max(trace[E.EngineOut.m_eng]))
     return (f"{args.speed:.0f} rpm, throttle {args.throttle:.0f} %: mean crank torque "
-            f"{mean:.1f} N*m (indicated {np.mean(trace[E.O_MCOMB]):.1f}, friction "
-            f"{np.mean(trace[E.O_MFRIC]):.1f}, e-motor {np.mean(trace[E.O_MEM]):.1f}), "
+            f"{mean:.1f} N*m (indicated {np.mean(trace[E.EngineOut.m_comb]):.1f}, friction "
+            f"{np.mean(trace[E.EngineOut.m_fric]):.1f}, e-motor {np.mean(trace[E.EngineOut.m_em]):.1f}), "
             f"engine torque ripple {lo:.0f} .. {hi:.0f} N*m -> {args.out}")
 
 
@@ -201,16 +201,16 @@ def _plot_cycle(path: str, trace: Trace, args: argparse.Namespace) -> None:
 def _write_time_csv(path: str, trace: Trace, extra: dict[str, np.ndarray]) -> None:
     cols = {
         "time_s": trace.t,
-        "speed_rpm": trace[E.O_OMEGA] / RPM,
-        "speed_avg720_rpm": trace[E.O_WAVG] / RPM,
-        "throttle_pct": 100 * trace[E.O_THROTTLE],
-        "na_torque_Nm": trace[E.O_MNA],
-        "turbo_torque_Nm": trace[E.O_MTC],
-        "indicated_Nm": trace[E.O_MIND],
-        "effective_mean_Nm": trace[E.O_MEFF],
-        "engine_Nm": trace[E.O_MENG],
-        "emotor_Nm": trace[E.O_MEM],
-        "intake_pressure_bar": trace[E.O_PINT] / 1e5,
+        "speed_rpm": trace[E.EngineOut.omega] / RPM,
+        "speed_avg720_rpm": trace[E.EngineOut.omega_avg] / RPM,
+        "throttle_pct": 100 * trace[E.EngineOut.throttle],
+        "na_torque_Nm": trace[E.EngineOut.m_na],
+        "turbo_torque_Nm": trace[E.EngineOut.m_tc],
+        "indicated_Nm": trace[E.EngineOut.m_ind],
+        "effective_mean_Nm": trace[E.EngineOut.m_eff],
+        "engine_Nm": trace[E.EngineOut.m_eng],
+        "emotor_Nm": trace[E.EngineOut.m_em],
+        "intake_pressure_bar": trace[E.EngineOut.p_intake] / 1e5,
     }
     cols.update(extra)
     _write_csv(path, cols)
@@ -222,13 +222,13 @@ def _plot_inertia(path: str, trace: Trace, args: argparse.Namespace) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
-    ax[0].plot(trace.t, trace[E.O_OMEGA] / RPM, lw=0.6, label="instantaneous")
-    ax[0].plot(trace.t, trace[E.O_WAVG] / RPM, lw=1.2, label="720 deg average (Fig. 24)")
+    ax[0].plot(trace.t, trace[E.EngineOut.omega] / RPM, lw=0.6, label="instantaneous")
+    ax[0].plot(trace.t, trace[E.EngineOut.omega_avg] / RPM, lw=1.2, label="720 deg average (Fig. 24)")
     ax[0].set_ylabel("engine speed, rpm")
     ax[0].legend()
-    ax[1].plot(trace.t, trace[E.O_MENG], lw=0.3, label="engine (crank-resolved)")
-    ax[1].plot(trace.t, trace[E.O_MEFF], lw=1.2, label="effective mean")
-    ax[1].plot(trace.t, trace[E.O_MTC], lw=1.2, label="turbo share")
+    ax[1].plot(trace.t, trace[E.EngineOut.m_eng], lw=0.3, label="engine (crank-resolved)")
+    ax[1].plot(trace.t, trace[E.EngineOut.m_eff], lw=1.2, label="effective mean")
+    ax[1].plot(trace.t, trace[E.EngineOut.m_tc], lw=1.2, label="turbo share")
     ax[1].set_ylabel("torque, N*m")
     ax[1].set_xlabel("time, s")
     ax[1].legend()
@@ -257,23 +257,23 @@ def _run_step(args: argparse.Namespace, params, omega: float) -> int:
     assisted = throttle_step(params, omega, before,
                              EngineCommand(**{**after.__dict__, "eturbo": 1.0}),
                              t_step, duration)
-    extra = {"eturbo_turbo_torque_Nm": assisted[E.O_MTC],
-             "eturbo_effective_mean_Nm": assisted[E.O_MEFF],
+    extra = {"eturbo_turbo_torque_Nm": assisted[E.EngineOut.m_tc],
+             "eturbo_effective_mean_Nm": assisted[E.EngineOut.m_eff],
              "throttle_demand_pct": np.where(base.t < t_step, lo, hi)}
     _write_time_csv(args.out, base, extra)
     if args.plot:
         _plot_step(args.plot, base, assisted, t_step, lo, hi, args)
-    target = float(base[E.O_MEFF][-1])
-    t90 = _time_to(base, 0.9 * target + 0.1 * float(base[E.O_MEFF][0]), t_step)
-    t90e = _time_to(assisted, 0.9 * target + 0.1 * float(base[E.O_MEFF][0]), t_step)
+    target = float(base[E.EngineOut.m_eff][-1])
+    t90 = _time_to(base, 0.9 * target + 0.1 * float(base[E.EngineOut.m_eff][0]), t_step)
+    t90e = _time_to(assisted, 0.9 * target + 0.1 * float(base[E.EngineOut.m_eff][0]), t_step)
     print(f"throttle step {lo:g} -> {hi:g} % at {args.speed:.0f} rpm: effective torque "
-          f"{base[E.O_MEFF][0]:.0f} -> {target:.0f} N*m, 90 % after {t90:.3f} s "
+          f"{base[E.EngineOut.m_eff][0]:.0f} -> {target:.0f} N*m, 90 % after {t90:.3f} s "
           f"({t90e:.3f} s with e-turbo assist) -> {args.out}")
     return 0
 
 
 def _time_to(trace: Trace, level: float, t_step: float) -> float:
-    idx = np.nonzero((trace.t > t_step) & (trace[E.O_MEFF] >= level))[0]
+    idx = np.nonzero((trace.t > t_step) & (trace[E.EngineOut.m_eff] >= level))[0]
     return float(trace.t[idx[0]] - t_step) if idx.size else float("nan")
 
 
@@ -286,17 +286,17 @@ def _plot_step(path: str, base: Trace, assisted: Trace, t_step: float, lo: float
     fig, ax = plt.subplots(3, 1, figsize=(10, 9), sharex=True)
     t = base.t
     ax[0].plot(t, np.where(t < t_step, lo, hi), "k--", lw=1, label="demand")
-    ax[0].plot(t, 100 * base[E.O_THROTTLE], lw=1.2, label="throttle actuator (Fig. 26b)")
+    ax[0].plot(t, 100 * base[E.EngineOut.throttle], lw=1.2, label="throttle actuator (Fig. 26b)")
     ax[0].set_ylabel("throttle, %")
     ax[0].legend()
-    ax[1].plot(t, base[E.O_MNA], lw=1.2, label="NA torque, filling delay (Fig. 25a)")
-    ax[1].plot(t, base[E.O_MIND], lw=1.0, label="indicated in the cylinders (dead time, Fig. 26a)")
-    ax[1].plot(t, base[E.O_MTC], lw=1.2, label="turbo torque (Fig. 25b)")
-    ax[1].plot(t, assisted[E.O_MTC], lw=1.2, ls="--", label="turbo torque, e-assist (Fig. 30)")
+    ax[1].plot(t, base[E.EngineOut.m_na], lw=1.2, label="NA torque, filling delay (Fig. 25a)")
+    ax[1].plot(t, base[E.EngineOut.m_ind], lw=1.0, label="indicated in the cylinders (dead time, Fig. 26a)")
+    ax[1].plot(t, base[E.EngineOut.m_tc], lw=1.2, label="turbo torque (Fig. 25b)")
+    ax[1].plot(t, assisted[E.EngineOut.m_tc], lw=1.2, ls="--", label="turbo torque, e-assist (Fig. 30)")
     ax[1].set_ylabel("torque, N*m")
     ax[1].legend(fontsize=8)
-    ax[2].plot(t, base[E.O_MEFF], lw=1.2, label="effective mean torque")
-    ax[2].plot(t, assisted[E.O_MEFF], lw=1.2, ls="--", label="effective, e-turbo assist")
+    ax[2].plot(t, base[E.EngineOut.m_eff], lw=1.2, label="effective mean torque")
+    ax[2].plot(t, assisted[E.EngineOut.m_eff], lw=1.2, ls="--", label="effective, e-turbo assist")
     ax[2].set_ylabel("torque, N*m")
     ax[2].set_xlabel("time, s")
     ax[2].legend(fontsize=8)

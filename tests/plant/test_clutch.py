@@ -6,30 +6,27 @@ import numpy as np
 import pytest
 
 from plant import clutch as C
-from plant import plant as PL
+from plant.layout import size_of
+from plant.ledger import Ledger
 from plant.friction import karnopp, stick_torque
 
 
 def _clutch(params, mu_g=None):
     cd = C.pack_clutch(params.clutch)
     if mu_g is not None:
-        cd.p[C.CP_MUG] = mu_g
+        cd.p[C.ClutchParam.guide_friction] = mu_g
     return cd
 
 
 def _state(cd, w_p, w_s, closed=True):
-    xd = np.zeros(PL.DRIVE_STATE.size)
-    xd[PL.X_WCP], xd[PL.X_WCS] = w_p, w_s
-    xd[PL.X_CPOS] = 1.0 if closed else 0.0
-    f = C.clamp_force(xd[PL.X_CPOS], cd)
-    xd[PL.X_F:PL.X_F + int(cd.p[C.CP_FACES])] = f
-    return xd
-
-
-def _u(demand):
-    u = np.zeros(len(PL.S.INPUTS))
-    u[PL.I_CLUTCH] = demand
-    return u
+    """Clutch state (ClutchState) at the given speeds, fully clamped or open, and an
+    empty energy ledger."""
+    xd = np.zeros(size_of(C.ClutchState))
+    xd[C.ClutchState.primary_speed], xd[C.ClutchState.secondary_speed] = w_p, w_s
+    xd[C.ClutchState.position] = 1.0 if closed else 0.0
+    f = C.clamp_force(xd[C.ClutchState.position], cd)
+    xd[C.ClutchState.forces:C.ClutchState.forces + int(cd.p[C.ClutchParam.faces])] = f
+    return xd, np.zeros(size_of(Ledger))
 
 
 def test_karnopp_law():
@@ -45,38 +42,38 @@ def test_stuck_clutch_holds_zero_slip_and_the_right_torque(params):
     """Below the static limit the clutch stays stuck (slip exactly 0 over 2000 steps)
     and carries (J_s T_p + J_p T_load)/(J_p + J_s) (rel 1e-12)."""
     cd = _clutch(params)
-    j_p, j_s = cd.p[C.CP_JP], cd.p[C.CP_JS]
-    xd = _state(cd, 300.0, 300.0)
+    j_p, j_s = cd.p[C.ClutchParam.primary_inertia], cd.p[C.ClutchParam.secondary_inertia]
+    xd, xl = _state(cd, 300.0, 300.0)
     t1, t_load = 600.0, 200.0
     for _ in range(2000):
-        PL._clutch_step(xd, _u(1.0), t1, t_load, cd, 5e-5)
-        assert xd[PL.X_WCP] == xd[PL.X_WCS]
-    assert xd[PL.X_CTQ] == pytest.approx((j_s * t1 + j_p * t_load) / (j_p + j_s), rel=1e-12)
+        C.clutch_step(xd, xl, 1.0, t1, t_load, cd, 5e-5)
+        assert xd[C.ClutchState.primary_speed] == xd[C.ClutchState.secondary_speed]
+    assert xd[C.ClutchState.torque] == pytest.approx((j_s * t1 + j_p * t_load) / (j_p + j_s), rel=1e-12)
     # the pair accelerates as one body
-    assert xd[PL.X_WCP] == pytest.approx(300.0 + 0.1 * (t1 - t_load) / (j_p + j_s), rel=1e-9)
+    assert xd[C.ClutchState.primary_speed] == pytest.approx(300.0 + 0.1 * (t1 - t_load) / (j_p + j_s), rel=1e-9)
 
 
 def test_clutch_breaks_away_above_static_limit(params):
     """Torque needed to stick above the static capacity (drive on the primary, an equal
     load on the secondary): slip grows, torque = dynamic capacity."""
     cd = _clutch(params, mu_g=0.0)
-    xd = _state(cd, 300.0, 300.0)
-    _, t_s, t_d = C.capacities(xd[PL.X_F:PL.X_F + 8], cd.p)
+    xd, xl = _state(cd, 300.0, 300.0)
+    _, t_s, t_d = C.capacities(xd[C.ClutchState.forces:C.ClutchState.forces + 8], cd.p)
     t1 = 2.5 * t_s
-    assert stick_torque(t1, cd.p[C.CP_JP], -t1, cd.p[C.CP_JS], 1.0) > t_s
+    assert stick_torque(t1, cd.p[C.ClutchParam.primary_inertia], -t1, cd.p[C.ClutchParam.secondary_inertia], 1.0) > t_s
     for _ in range(200):
-        PL._clutch_step(xd, _u(1.0), t1, t1, cd, 5e-5)
-    assert xd[PL.X_WCP] - xd[PL.X_WCS] > 1.0
-    assert xd[PL.X_CTQ] == pytest.approx(t_d, rel=1e-12)
+        C.clutch_step(xd, xl, 1.0, t1, t1, cd, 5e-5)
+    assert xd[C.ClutchState.primary_speed] - xd[C.ClutchState.secondary_speed] > 1.0
+    assert xd[C.ClutchState.torque] == pytest.approx(t_d, rel=1e-12)
 
 
 def test_zero_guide_friction_gives_ideal_capacity(params):
     """mu_g = 0: slipping torque = faces x mu_d x F x r_m exactly (rel 1e-12)."""
     cd = _clutch(params, mu_g=0.0)
-    xd = _state(cd, 400.0, 100.0)
-    PL._clutch_step(xd, _u(1.0), 0.0, 0.0, cd, 5e-5)
+    xd, xl = _state(cd, 400.0, 100.0)
+    C.clutch_step(xd, xl, 1.0, 0.0, 0.0, cd, 5e-5)
     f_in = C.clamp_force(1.0, cd)
-    assert xd[PL.X_CTQ] == pytest.approx(C.ideal_capacity(params.clutch, f_in), rel=1e-12)
+    assert xd[C.ClutchState.torque] == pytest.approx(C.ideal_capacity(params.clutch, f_in), rel=1e-12)
 
 
 def test_lock_up_time_and_energy_match_closed_form(params):
@@ -84,33 +81,33 @@ def test_lock_up_time_and_energy_match_closed_form(params):
     dw / (T (1/J_p + 1/J_s)) and dissipate J_p J_s dw^2 / (2 (J_p + J_s))
     (time within 1 substep, energy rel 1e-3)."""
     cd = _clutch(params, mu_g=0.0)
-    j_p, j_s = cd.p[C.CP_JP], cd.p[C.CP_JS]
+    j_p, j_s = cd.p[C.ClutchParam.primary_inertia], cd.p[C.ClutchParam.secondary_inertia]
     cd.clamp_y[:] = np.minimum(cd.clamp_y, 1500.0)      # a gentle clutch, long slip
     dw, dt = 80.0, 2e-5
-    xd = _state(cd, 300.0, 300.0 - dw)
+    xd, xl = _state(cd, 300.0, 300.0 - dw)
     t = C.ideal_capacity(params.clutch, 1500.0)
     t_lock = dw / (t * (1 / j_p + 1 / j_s))
     steps = 0
-    while xd[PL.X_WCP] != xd[PL.X_WCS]:
-        PL._clutch_step(xd, _u(1.0), 0.0, 0.0, cd, dt)
+    while xd[C.ClutchState.primary_speed] != xd[C.ClutchState.secondary_speed]:
+        C.clutch_step(xd, xl, 1.0, 0.0, 0.0, cd, dt)
         steps += 1
     assert steps * dt == pytest.approx(t_lock, abs=dt)
-    assert xd[PL.X_ECL] == pytest.approx(j_p * j_s * dw ** 2 / (2 * (j_p + j_s)), rel=1e-3)
+    assert xl[Ledger.clutch] == pytest.approx(j_p * j_s * dw ** 2 / (2 * (j_p + j_s)), rel=1e-3)
     # momentum is conserved
-    assert xd[PL.X_WCP] == pytest.approx((j_p * 300 + j_s * (300 - dw)) / (j_p + j_s), rel=1e-12)
+    assert xd[C.ClutchState.primary_speed] == pytest.approx((j_p * 300 + j_s * (300 - dw)) / (j_p + j_s), rel=1e-12)
 
 
 def _sweep(params, demands, dt=1e-4):
     """Slipping clutch driven through a travel sweep; face forces per step."""
     cd = _clutch(params)
-    xd = _state(cd, 500.0, 500.0, closed=False)
-    n = int(cd.p[C.CP_FACES])
+    xd, xl = _state(cd, 500.0, 500.0, closed=False)
+    n = int(cd.p[C.ClutchParam.faces])
     f_in, faces = [], []
     for d in demands:
-        xd[PL.X_WCP], xd[PL.X_WCS] = 500.0, 200.0      # keep slipping, torque flows
-        PL._clutch_step(xd, _u(d), 0.0, 0.0, cd, dt)
-        f_in.append(C.clamp_force(xd[PL.X_CPOS], cd))
-        faces.append(xd[PL.X_F:PL.X_F + n].copy())
+        xd[C.ClutchState.primary_speed], xd[C.ClutchState.secondary_speed] = 500.0, 200.0      # keep slipping, torque flows
+        C.clutch_step(xd, xl, d, 0.0, 0.0, cd, dt)
+        f_in.append(C.clamp_force(xd[C.ClutchState.position], cd))
+        faces.append(xd[C.ClutchState.forces:C.ClutchState.forces + n].copy())
     return np.array(f_in), np.array(faces)
 
 

@@ -52,5 +52,5 @@ def test_demand_scales_available_torque_and_settles_by_pt1(params):
 def test_motor_inertia_is_reflected_to_the_crank(params, data):
     from plant import engine as E
     m = params.emotor
-    assert data.p[E.P_J] == pytest.approx(params.engine.geometry.inertia
+    assert data.p[E.EngineParam.crank_inertia] == pytest.approx(params.engine.geometry.inertia
                                           + m.gear_ratio ** 2 * m.inertia, rel=1e-12)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from plant import engine as E
+from plant.layout import size_of
 from plant.dyno import EngineCommand
 
 RPM = math.pi / 30.0
@@ -32,13 +33,13 @@ def test_throttle_actuator_follows_its_pt1(params, data):
     """Throttle position after a 0 -> 100 % demand step: 1 - exp(-t/T_th) (abs 1e-12)."""
     x = _engine(data, 2000, 0.0)
     u = EngineCommand(throttle=1.0).vector()
-    out = np.zeros(E.ENGINE_OUTPUTS.size)
+    out = np.zeros(size_of(E.EngineOut))
     tau = params.engine.delays.throttle_time_constant
     dt = 2e-5
     for k in (10, 500, 3000):
         E.engine_run(x, u, data.p, data.pe, data.tables, dt, k, True, out)
     n = 10 + 500 + 3000
-    assert x[E.S_THROTTLE] == pytest.approx(1 - math.exp(-n * dt / tau), abs=1e-12)
+    assert x[E.EngineState.throttle] == pytest.approx(1 - math.exp(-n * dt / tau), abs=1e-12)
 
 
 def test_turbo_torque_follows_its_pt1_after_wastegate_closes(params, data):
@@ -47,10 +48,10 @@ def test_turbo_torque_follows_its_pt1_after_wastegate_closes(params, data):
     rpm = 3000
     x = _engine(data, rpm, 1.0)
     u_open = EngineCommand(throttle=1.0, wastegate=1.0).vector()
-    out = np.zeros(E.ENGINE_OUTPUTS.size)
+    out = np.zeros(size_of(E.EngineOut))
     dt = 2e-5
     E.engine_run(x, u_open, data.p, data.pe, data.tables, dt, 100000, True, out)
-    assert x[E.S_MTC] < 1e-2 * E.interp2_clamped(data.tables.map_w, data.tables.map_th,
+    assert x[E.EngineState.m_tc] < 1e-2 * E.interp2_clamped(data.tables.map_w, data.tables.map_th,
                                                  data.tables.map_tc, rpm * RPM, 1.0)
     target = E.interp2_clamped(data.tables.map_w, data.tables.map_th, data.tables.map_tc,
                                rpm * RPM, 1.0)
@@ -58,12 +59,12 @@ def test_turbo_torque_follows_its_pt1_after_wastegate_closes(params, data):
     d = params.engine.delays
     assert tau == pytest.approx(d.turbo_time_constant * (d.turbo_reference_speed / (rpm * RPM))
                                 ** d.turbo_flow_exponent, rel=1e-12)
-    m0 = x[E.S_MTC]
+    m0 = x[E.EngineState.m_tc]
     u = EngineCommand(throttle=1.0).vector()
     n = 15000
     E.engine_run(x, u, data.p, data.pe, data.tables, dt, n, True, out)
     expect = target + (m0 - target) * math.exp(-n * dt / tau)
-    assert x[E.S_MTC] == pytest.approx(expect, rel=1e-9)
+    assert x[E.EngineState.m_tc] == pytest.approx(expect, rel=1e-9)
 
 
 def test_turbo_time_constant_ordering(data):
@@ -74,9 +75,9 @@ def test_turbo_time_constant_ordering(data):
     wg = E.turbo_time_constant(w, 1.0, 1.0, 0.0, data.p)
     ea = E.turbo_time_constant(w, 1.0, 0.0, 1.0, data.p)
     both = E.turbo_time_constant(w, 1.0, 1.0, 1.0, data.p)
-    assert base == pytest.approx(data.p[E.P_TAUTC], rel=1e-12)
+    assert base == pytest.approx(data.p[E.EngineParam.turbo_time_constant], rel=1e-12)
     assert ea < wg < base
-    assert both == pytest.approx(data.p[E.P_TAUTCE], rel=1e-12)
+    assert both == pytest.approx(data.p[E.EngineParam.turbo_time_constant_eassist], rel=1e-12)
     assert E.turbo_time_constant(4 * w, 1.0, 0.0, 0.0, data.p) < base
 
 
@@ -94,31 +95,31 @@ def test_charge_dead_time_is_half_a_revolution(data):
     combustion exactly 180 deg after that cylinder's next BDC: the first changed
     combustion starts at the first firing TDC >= 180 deg after the step (+- 1 substep)."""
     p = data.p.copy()
-    p[E.P_TAUTH] = 1e-12
-    p[E.P_KFILL] = 1e-12
-    p[E.P_TAUTC] = p[E.P_TAUTCMIN] = p[E.P_TAUTCMAX] = 1e-12
+    p[E.EngineParam.throttle_time_constant] = 1e-12
+    p[E.EngineParam.filling_constant] = 1e-12
+    p[E.EngineParam.turbo_time_constant] = p[E.EngineParam.turbo_time_constant_min] = p[E.EngineParam.turbo_time_constant_max] = 1e-12
     rpm, dt = 2000, 1e-6
     w = rpm * RPM
     x = _engine(data, rpm, 0.1, p)
-    out = np.zeros(E.ENGINE_OUTPUTS.size)
+    out = np.zeros(size_of(E.EngineOut))
     u = EngineCommand(throttle=1.0).vector()
-    theta0 = x[E.S_THETA]
-    old = x[E.S_CMEAN:E.S_CMEAN + 6].copy()
+    theta0 = x[E.EngineState.theta]
+    old = x[E.EngineState.comb_mean:E.EngineState.comb_mean + 6].copy()
     # predicted: each cylinder's BDC after the step, firing 180 deg later
-    n = int(p[E.P_NCYL])
+    n = int(p[E.EngineParam.cylinders])
     bdc_after = np.array([(data.tables.delta[i] + math.pi - theta0) % (4 * math.pi)
                           for i in range(n)])
     first = int(np.argmin(bdc_after))
     t_fire = (bdc_after[first] + math.pi) / w
     steps = int(t_fire / dt)
     E.engine_run(x, u, p, data.pe, data.tables, dt, steps - 2, True, out)
-    assert np.array_equal(x[E.S_CMEAN:E.S_CMEAN + 6], old)    # nothing changed yet
+    assert np.array_equal(x[E.EngineState.comb_mean:E.EngineState.comb_mean + 6], old)    # nothing changed yet
     E.engine_run(x, u, p, data.pe, data.tables, dt, 4, True, out)
-    changed = np.nonzero(x[E.S_CMEAN:E.S_CMEAN + 6] != old)[0]
+    changed = np.nonzero(x[E.EngineState.comb_mean:E.EngineState.comb_mean + 6] != old)[0]
     assert list(changed) == [first]
     new = E.interp2_clamped(data.tables.map_w, data.tables.map_th, data.tables.map_na, w, 1.0) \
         + E.interp2_clamped(data.tables.map_w, data.tables.map_th, data.tables.map_tc, w, 1.0)
-    assert x[E.S_CMEAN + first] == pytest.approx(new / n, rel=1e-9)
+    assert x[E.EngineState.comb_mean + first] == pytest.approx(new / n, rel=1e-9)
 
 
 def _ripple_run(omega0, amp, dt, t_end):
@@ -126,18 +127,18 @@ def _ripple_run(omega0, amp, dt, t_end):
     x = E.new_engine_state()
     # history of constant speed omega0 before t = 0
     for j in range(E.N_AVG_BINS):
-        x[E.S_AVGT + j] = -((0.0 - j * E.AVG_BIN) % (4 * math.pi)) / omega0
-    x[E.S_AVGBIN] = 0
-    x[E.S_AVGTPREV] = x[E.S_AVGT] - 4 * math.pi / omega0
+        x[E.EngineState.avg_times + j] = -((0.0 - j * E.AVG_BIN) % (4 * math.pi)) / omega0
+    x[E.EngineState.avg_bin] = 0
+    x[E.EngineState.avg_t_prev] = x[E.EngineState.avg_times] - 4 * math.pi / omega0
     theta_unwrapped = 0.0
     t = 0.0
     while t < t_end - 0.5 * dt:
         t_new = t + dt
         th_new = omega0 * t_new + amp * math.sin(3 * omega0 * t_new)
-        E.advance_crank_clock(x, x[E.S_THETA] + (th_new - theta_unwrapped), dt)
+        E.advance_crank_clock(x, x[E.EngineState.theta] + (th_new - theta_unwrapped), dt)
         theta_unwrapped = th_new
         t = t_new
-        x[E.S_OMEGA] = omega0 + 3 * omega0 * amp * math.cos(3 * omega0 * t)
+        x[E.EngineState.omega] = omega0 + 3 * omega0 * amp * math.cos(3 * omega0 * t)
     return x
 
 
@@ -160,6 +161,6 @@ def test_720_deg_average_falls_to_zero_at_standstill():
     w0 = 1000 * RPM
     x = _ripple_run(w0, 0.0, 1e-5, 0.2)
     for _ in range(20000):
-        E.advance_crank_clock(x, x[E.S_THETA], 1e-4)
+        E.advance_crank_clock(x, x[E.EngineState.theta], 1e-4)
     w = E.averaged_speed(x)
     assert 0.0 < w < 4 * math.pi / 1.9

@@ -56,10 +56,10 @@ def _cycle(params, rpm=4000, throttle=0.2, step_deg=0.5, **kw):
 def test_mass_torque_cycle_mean_is_zero(params):
     """720 deg mean of the oscillating-mass torque at constant speed: 0 (< 1e-9 of peak)."""
     tr = _cycle(params)
-    m = tr[E.O_MMASS]
+    m = tr[E.EngineOut.m_mass]
     assert abs(m.mean()) < 1e-9 * np.abs(m).max()
     for i in range(tr.n_cyl):
-        c = tr.cylinders(E.O_CMASS)[:, i]
+        c = tr.cylinders(E.EngineOut.cyl_mass)[:, i]
         assert abs(c.mean()) < 1e-9 * np.abs(c).max()
 
 
@@ -67,7 +67,7 @@ def test_motoring_gas_torque_cycle_mean_is_zero(params):
     """Compression and expansion cancel over 720 deg (eqs. 34-36): |mean| < 1e-6 peak."""
     tr = _cycle(params, throttle=0.0)
     for i in range(tr.n_cyl):
-        g = tr.cylinders(E.O_CGAS)[:, i]
+        g = tr.cylinders(E.EngineOut.cyl_gas)[:, i]
         assert abs(g.mean()) < 1e-6 * np.abs(g).max()
 
 
@@ -80,8 +80,8 @@ def test_mass_torque_has_no_first_and_second_order(params):
     """Six cylinders at 120 deg: orders 1 and 2 of the mass torque cancel (< 1e-9 of
     the 3rd), while a single cylinder has them."""
     tr = _cycle(params)
-    total = _orders(tr[E.O_MMASS])
-    single = _orders(tr.cylinders(E.O_CMASS)[:, 0])
+    total = _orders(tr[E.EngineOut.m_mass])
+    single = _orders(tr.cylinders(E.EngineOut.cyl_mass)[:, 0])
     assert single[2] > 0.01 * single[4]          # one cylinder: 1st order present
     assert total[2] < 1e-9 * total[6]
     assert total[4] < 1e-9 * total[6]
@@ -90,7 +90,7 @@ def test_mass_torque_has_no_first_and_second_order(params):
 def test_engine_torque_spectrum_has_only_multiples_of_third_order(params):
     """Even-firing four-stroke six: only orders 3, 6, 9, ... ; the firing order dominates."""
     tr = _cycle(params, rpm=3000, throttle=0.5)
-    spec = _orders(tr[E.O_MENG])
+    spec = _orders(tr[E.EngineOut.m_eng])
     m = np.arange(len(spec))
     allowed = (m % 6 == 0)
     assert spec[~allowed].max() < 1e-8 * spec[6]

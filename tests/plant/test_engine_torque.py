@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from plant import engine as E
+from plant.layout import size_of
 from plant.dyno import EngineCommand, fixed_speed_cycle
 
 RPM = math.pi / 30.0
@@ -25,7 +26,7 @@ def test_combustion_cycle_mean_equals_map_indicated_torque(params, data, rpm, th
     torque (rel 1e-4 with 0.25 deg sampling)."""
     tr = fixed_speed_cycle(params, rpm * RPM, EngineCommand(throttle=throttle),
                            step_deg=0.25, settle_cycles=1, data=data)
-    assert tr[E.O_MCOMB].mean() == pytest.approx(_map_indicated(data, rpm * RPM, throttle),
+    assert tr[E.EngineOut.m_comb].mean() == pytest.approx(_map_indicated(data, rpm * RPM, throttle),
                                                  rel=1e-4)
 
 
@@ -33,8 +34,8 @@ def test_pulse_peaks_at_phi_max(params, data):
     """Eq. 42: the combustion pulse has its maximum phi_max after firing TDC (+-0.25 deg)."""
     tr = fixed_speed_cycle(params, 3000 * RPM, EngineCommand(throttle=0.5), step_deg=0.25,
                            settle_cycles=1, data=data)
-    comb = tr.cylinders(E.O_CCOMB)[:, 0]
-    peak_deg = math.degrees(tr[E.O_THETA][np.argmax(comb)])
+    comb = tr.cylinders(E.EngineOut.cyl_comb)[:, 0]
+    peak_deg = math.degrees(tr[E.EngineOut.theta][np.argmax(comb)])
     assert peak_deg == pytest.approx(360 + math.degrees(params.engine.combustion.phi_max),
                                      abs=0.26)
 
@@ -90,7 +91,7 @@ def test_friction_splits_two_thirds_speed_one_third_load(params, data):
     fl = 600.0
     m_i = 300.0
     m_r = E.friction_torque(m_i, w, fl, data.p)
-    ref = data.p[E.P_FRREF]
+    ref = data.p[E.EngineParam.friction_reference]
     rhs = ref * (t.friction_speed_share * 0.5 + (1 - t.friction_speed_share) * (m_i - m_r) / fl)
     assert m_r == pytest.approx(rhs, rel=1e-12)
     # motoring: only the speed term
@@ -106,8 +107,8 @@ def test_ignition_cut_reduces_mean_by_cut_fraction(params, data, cut):
                              settle_cycles=1, data=data)
     cutt = fixed_speed_cycle(params, w, EngineCommand(throttle=0.3, cut=cut), step_deg=0.5,
                              settle_cycles=1, data=data)
-    assert cutt[E.O_MCOMB].mean() == pytest.approx(
-        base[E.O_MCOMB].mean() * (1 - cut / 6), rel=1e-4, abs=1e-6)
+    assert cutt[E.EngineOut.m_comb].mean() == pytest.approx(
+        base[E.EngineOut.m_comb].mean() * (1 - cut / 6), rel=1e-4, abs=1e-6)
 
 
 @pytest.mark.parametrize("retard_deg", [5, 15, 30])
@@ -120,9 +121,9 @@ def test_ignition_retard_scales_mean_by_efficiency_curve(params, data, retard_de
                              settle_cycles=1, data=data)
     ret = fixed_speed_cycle(params, w, EngineCommand(throttle=0.3, retard=r), step_deg=0.25,
                             settle_cycles=1, data=data)
-    assert ret[E.O_MCOMB].mean() == pytest.approx(base[E.O_MCOMB].mean() * eff, rel=1e-4)
+    assert ret[E.EngineOut.m_comb].mean() == pytest.approx(base[E.EngineOut.m_comb].mean() * eff, rel=1e-4)
     # the pulse moves later by the retard
-    peak = math.degrees(ret[E.O_THETA][np.argmax(ret.cylinders(E.O_CCOMB)[:, 0])])
+    peak = math.degrees(ret[E.EngineOut.theta][np.argmax(ret.cylinders(E.EngineOut.cyl_comb)[:, 0])])
     phi_max = math.degrees(params.engine.combustion.phi_max)
     assert peak == pytest.approx(360 + phi_max + retard_deg, abs=0.26)
 
@@ -132,39 +133,39 @@ def test_rev_limiter_cuts_fuel_above_limit(params, data):
     w = params.engine.interventions.rev_limit + 50 * RPM
     tr = fixed_speed_cycle(params, w, EngineCommand(throttle=1.0), step_deg=1.0,
                            settle_cycles=1, data=data)
-    assert np.all(tr[E.O_MCOMB] == 0.0)
+    assert np.all(tr[E.EngineOut.m_comb] == 0.0)
 
 
 def test_oscillating_inertia_conserves_kinetic_energy(data):
     """Free crank with only oscillating masses (no gas, friction, load): the Lagrangian
     model keeps 1/2 (J + sum m s'^2) omega^2 constant (rel 2e-4 over 20 revolutions)."""
     p = data.p.copy()
-    p[E.P_POLY] = 0.0          # p = p0 ...
-    p[E.P_PMAN0] = p[E.P_PMAN1] = p[E.P_PAMB]   # ... = ambient: no gas torque
-    p[E.P_PBOOST] = 0.0
-    p[E.P_FRREF] = 0.0
-    p[E.P_WFIRE] = 1e9         # never fire
-    p[E.P_J] = 0.02            # light crank so the oscillating inertia matters
+    p[E.EngineParam.polytropic_exponent] = 0.0          # p = p0 ...
+    p[E.EngineParam.manifold_pressure_closed] = p[E.EngineParam.manifold_pressure_wot] = p[E.EngineParam.ambient_pressure]   # ... = ambient: no gas torque
+    p[E.EngineParam.boost_pressure_max] = 0.0
+    p[E.EngineParam.friction_reference] = 0.0
+    p[E.EngineParam.min_firing_speed] = 1e9         # never fire
+    p[E.EngineParam.crank_inertia] = 0.02            # light crank so the oscillating inertia matters
     x = E.new_engine_state()
     E.engine_initialize(x, data._replace(p=p), 3000 * RPM, 0.0)
-    for i in range(int(p[E.P_NCYL])):
-        x[E.S_P0 + i] = p[E.P_PAMB]
-        x[E.S_CA + i] = 0.0
-    u = np.zeros(E.ENGINE_INPUTS.size)
-    out = np.zeros(E.ENGINE_OUTPUTS.size)
+    for i in range(int(p[E.EngineParam.cylinders])):
+        x[E.EngineState.p0 + i] = p[E.EngineParam.ambient_pressure]
+        x[E.EngineState.comb_a + i] = 0.0
+    u = np.zeros(size_of(E.EngineIn))
+    out = np.zeros(size_of(E.EngineOut))
 
     def energy():
-        j = p[E.P_J]
-        for i in range(int(p[E.P_NCYL])):
-            phi = (x[E.S_THETA] - data.tables.delta[i]) % (4 * math.pi)
-            j += p[E.P_MOSC] * E.slider_crank(phi, p[E.P_R], p[E.P_LAM])[1] ** 2
-        return 0.5 * j * x[E.S_OMEGA] ** 2
+        j = p[E.EngineParam.crank_inertia]
+        for i in range(int(p[E.EngineParam.cylinders])):
+            phi = (x[E.EngineState.theta] - data.tables.delta[i]) % (4 * math.pi)
+            j += p[E.EngineParam.oscillating_mass] * E.slider_crank(phi, p[E.EngineParam.crank_radius], p[E.EngineParam.crank_ratio])[1] ** 2
+        return 0.5 * j * x[E.EngineState.omega] ** 2
 
     e0 = energy()
-    w_min = w_max = x[E.S_OMEGA]
+    w_min = w_max = x[E.EngineState.omega]
     for _ in range(200):
         E.engine_run(x, u, p, data.pe, data.tables, 2e-6, 100, False, out)
-        w_min, w_max = min(w_min, x[E.S_OMEGA]), max(w_max, x[E.S_OMEGA])
+        w_min, w_max = min(w_min, x[E.EngineState.omega]), max(w_max, x[E.EngineState.omega])
     assert energy() == pytest.approx(e0, rel=2e-4)
     assert w_max - w_min > 1e-3 * w_max     # the speed really oscillates
 
@@ -174,12 +175,12 @@ def test_stalled_engine_stays_at_zero_speed_and_finite(params, data):
     x = E.new_engine_state()
     E.engine_initialize(x, data, 800 * RPM, 0.0)
     u = EngineCommand(throttle=0.0, load=400.0).vector()
-    out = np.zeros(E.ENGINE_OUTPUTS.size)
+    out = np.zeros(size_of(E.EngineOut))
     for _ in range(300):
         E.engine_run(x, u, data.p, data.pe, data.tables, 5e-5, 20, False, out)
-        assert x[E.S_OMEGA] >= 0.0
+        assert x[E.EngineState.omega] >= 0.0
         assert np.all(np.isfinite(x)) and np.all(np.isfinite(out))
-    assert x[E.S_OMEGA] == 0.0
+    assert x[E.EngineState.omega] == 0.0
 
 
 def test_motor_cranks_and_engine_starts(params, data):
@@ -187,11 +188,11 @@ def test_motor_cranks_and_engine_starts(params, data):
     little throttle it then runs on its own above 600 rpm."""
     x = E.new_engine_state()
     E.engine_initialize(x, data, 0.0, 0.0)
-    out = np.zeros(E.ENGINE_OUTPUTS.size)
+    out = np.zeros(size_of(E.EngineOut))
     crank = EngineCommand(throttle=0.05, em_demand=0.3).vector()
     E.engine_run(x, crank, data.p, data.pe, data.tables, 5e-5, 8000, False, out)
-    assert x[E.S_OMEGA] > params.engine.combustion.min_firing_speed
+    assert x[E.EngineState.omega] > params.engine.combustion.min_firing_speed
     run = EngineCommand(throttle=0.05).vector()
     E.engine_run(x, run, data.p, data.pe, data.tables, 5e-5, 20000, False, out)
-    assert out[E.O_MIND] > 0.0
-    assert x[E.S_OMEGA] > 600 * RPM
+    assert out[E.EngineOut.m_ind] > 0.0
+    assert x[E.EngineState.omega] > 600 * RPM

@@ -42,6 +42,6 @@ def test_a_venting_chamber_never_leaves_subnormal_states():
     pl.initialize(OperatingPoint(gear=3, vehicle_speed=25.0, throttle=1.0))
     pl.set_inputs(throttle=1.0, line_valve=1.0, valve_c_plus=0.3)
     pl.step(2000)
-    for name, a in (("engine", pl.xe), ("driveline", pl.xd), ("transmission", pl.xt)):
+    for name, a in pl.x._asdict().items():
         tiny = a[(a != 0.0) & (np.abs(a) < TINY)]
         assert tiny.size == 0, f"{name} state holds {tiny}"

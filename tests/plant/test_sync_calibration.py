@@ -10,13 +10,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from plant.clutch import CP_JS
+from plant.clutch import ClutchParam
 from plant.errors import PlantError
 from plant.plant import Plant
 from plant.sync_calibration import (MU_RANGE, SyncCalibrationError, calibrate,
                                     calibrate_shift, reference_sync_time,
                                     round_significant, simulate_reference_shift)
-from plant.transmission import TP_JIN
+from plant.transmission import TransParam
 
 TOL = 0.002     # s, the thesis task's 2 ms
 
@@ -69,7 +69,7 @@ def test_shipped_default_meets_every_sync_time_target(params):
 def test_reference_sync_time_matches_the_cone_closed_form(params):
     """t = J dw sin(alpha) / (z F mu r_c), each term taken from the plant's outputs.
 
-    J: input side (shaft + idlers, TP_JIN) plus the clutch secondary, which rides on
+    J: input side (shaft + idlers, TransParam.input_inertia) plus the clutch secondary, which rides on
     it through a stiff spring, reflected to the idler (x ratio^2). dw: idler slip at
     contact. F: mean axial force on the cone over the synchronisation, estimated from
     the hydraulics, not from the cone torque: the presync strut force until the
@@ -81,7 +81,7 @@ def test_reference_sync_time_matches_the_cone_closed_form(params):
     """
     t, d = params.transmission, params.driveline
     data = Plant(params).data
-    j_input = data.trans.p[TP_JIN] + data.clutch.p[CP_JS]
+    j_input = data.trans.p[TransParam.input_inertia] + data.clutch.p[ClutchParam.secondary_inertia]
     for g in _upshifts(params):
         shift = simulate_reference_shift(params, g)
         r_new, r_old = d.gear_ratios[g], d.gear_ratios[g - 1]

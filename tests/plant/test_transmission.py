@@ -7,12 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from plant import plant as PL
 from plant import signals as S
 from plant import transmission as T
+from plant.layout import N_RAILS, size_of
+from plant.ledger import Ledger
 from plant.plant import OperatingPoint, Plant
+from plant.units import RPM
 
-RPM = math.pi / 30
 
 
 @pytest.fixture(scope="module")
@@ -27,32 +28,31 @@ def test_synchronisation_time_matches_closed_form(params, td, gear):
     slip at the idler down to the Karnopp stick band, which then locks it."""
     g = gear - 1
     p = td.p.copy()
-    p[T.TP_JOUT] = 1e12
-    p[T.TP_CDRAG] = 0.0
+    p[T.TransParam.output_inertia] = 1e12
+    p[T.TransParam.input_drag] = 0.0
     tdx = td._replace(p=p)
     rail = int(td.rail[g])
-    xt = np.zeros(T.TRANS_STATE.size)
-    xt[T.TS_OWNER] = rail
-    xt[T.TS_X + rail] = td.side[g] * (p[T.TP_XBLOCK] + 1e-4)
-    xd = np.zeros(PL.DRIVE_STATE.size)
+    xt = np.zeros(size_of(T.TransState))
+    xt[T.TransState.owner] = rail
+    xt[T.TransState.x + rail] = td.side[g] * (p[T.TransParam.block_position] + 1e-4)
+    xl = np.zeros(size_of(Ledger))
     r = td.ratio[g]
-    xd[PL.X_WIN], xd[PL.X_WOUT] = 6000 * RPM, 100.0
-    dw = xd[PL.X_WIN] / r - xd[PL.X_WOUT]
+    xt[T.TransState.input_speed], xt[T.TransState.output_speed] = 6000 * RPM, 100.0
+    dw = xt[T.TransState.input_speed] / r - xt[T.TransState.output_speed]
     force = 1200.0
-    f_axial = np.zeros(T.N_RAILS)
+    f_axial = np.zeros(N_RAILS)
     f_axial[rail] = force
     tr = params.transmission
-    closed = (p[T.TP_JIN] * r * r * (dw - tr.sync_stick_band) * math.sin(tr.cone_angle)
+    closed = (p[T.TransParam.input_inertia] * r * r * (dw - tr.sync_stick_band) * math.sin(tr.cone_angle)
               / (tr.cone_count[g] * force * tr.cone_friction[g] * tr.cone_radius[g]))
     dt = 1e-5
     n = 0
-    while abs(xd[PL.X_WIN] / r - xd[PL.X_WOUT]) > 1e-9:
-        T_ = PL._gearbox_step
-        T_(xd, xt, 0.0, 0.0, f_axial, tdx, dt)
+    while abs(xt[T.TransState.input_speed] / r - xt[T.TransState.output_speed]) > 1e-9:
+        T.gearbox_step(xt, xl, 0.0, 0.0, f_axial, tdx, dt)
         n += 1
         assert n < 10 ** 6
     assert n * dt == pytest.approx(closed, abs=2 * dt)
-    assert xd[PL.X_ESYNC] == pytest.approx(0.5 * p[T.TP_JIN] * r * r * dw ** 2, rel=1e-3)
+    assert xl[Ledger.synchronizers] == pytest.approx(0.5 * p[T.TransParam.input_inertia] * r * r * dw ** 2, rel=1e-3)
 
 
 def test_line_pressure_settles_at_regulator_balance(params, td):
@@ -101,7 +101,7 @@ def test_valve_flow_limit_caps_sleeve_speed():
 
 def test_detent_holds_neutral_and_gears(td):
     """Detent force is zero and restoring at neutral and both end positions."""
-    x_end = td.p[T.TP_XEND]
+    x_end = td.p[T.TransParam.end_position]
     for x0 in (0.0, x_end * 0.999, -x_end * 0.999):
         assert T.detent_force(x0 + 1e-5, td.p) < T.detent_force(x0 - 1e-5, td.p)
 
