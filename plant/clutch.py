@@ -87,7 +87,9 @@ def guide_radius(plate: int, p: np.ndarray) -> float:
     Plates alternate: pressure plate steel (basket lugs, outer), then friction disc
     (hub splines, inner), steel, disc, ...
     """
-    return p[ClutchParam.guide_radius_outer] if plate % 2 == 0 else p[ClutchParam.guide_radius_inner]
+    if plate % 2 == 0:
+        return p[ClutchParam.guide_radius_outer]
+    return p[ClutchParam.guide_radius_inner]
 
 
 @inlined_kernel
@@ -120,7 +122,8 @@ def capacities(forces: np.ndarray, p: np.ndarray) -> tuple[float, float, float]:
     total = 0.0
     for k in range(int(p[ClutchParam.faces])):
         total += forces[k]
-    return total, p[ClutchParam.mu_static] * p[ClutchParam.mean_radius] * total, p[ClutchParam.mu_dynamic] * p[ClutchParam.mean_radius] * total
+    r_m = p[ClutchParam.mean_radius]
+    return total, p[ClutchParam.mu_static] * r_m * total, p[ClutchParam.mu_dynamic] * r_m * total
 
 
 @inlined_kernel
@@ -155,15 +158,16 @@ def clutch_step(xc: np.ndarray, xl: np.ndarray, demand: float, t1: float, t2: fl
     total, t_s, t_d = capacities(forces, p)
     w_p, w_s = xc[ClutchState.primary_speed], xc[ClutchState.secondary_speed]
     slip = w_p - w_s
-    t_stick = stick_torque(t1, p[ClutchParam.primary_inertia], -t2, p[ClutchParam.secondary_inertia], 1.0)
+    j_p, j_s = p[ClutchParam.primary_inertia], p[ClutchParam.secondary_inertia]
+    t_stick = stick_torque(t1, j_p, -t2, j_s, 1.0)
     tc, stuck = karnopp(slip, t_stick, t_s, t_d, p[ClutchParam.stick_band])
     if total <= 0.0:
         tc, stuck = 0.0, False
-    w_p_new = w_p + dt * (t1 - tc) / p[ClutchParam.primary_inertia]
-    w_s_new = w_s + dt * (tc - t2) / p[ClutchParam.secondary_inertia]
+    w_p_new = w_p + dt * (t1 - tc) / j_p
+    w_s_new = w_s + dt * (tc - t2) / j_s
     slip_new = w_p_new - w_s_new
     if stuck or (total > 0.0 and slip * slip_new < 0.0):
-        w_p_new, w_s_new, loss = lock_speeds(w_p_new, p[ClutchParam.primary_inertia], w_s_new, p[ClutchParam.secondary_inertia], 1.0)
+        w_p_new, w_s_new, loss = lock_speeds(w_p_new, j_p, w_s_new, j_s, 1.0)
         xl[Ledger.clutch] += loss
     if not stuck:
         xl[Ledger.clutch] += tc * 0.5 * (slip + slip_new) * dt

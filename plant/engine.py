@@ -16,7 +16,8 @@ share (5.2.1.6, eq. 52), looked up with the speed averaged over the last 720 deg
 (5.2.1.7); friction from the mechanical efficiency with the 2/3 speed + 1/3 load
 split (eqs. 45-48); throttle actuator, intake filling and turbo PT1 (5.2.1.8,
 eq. 53). Falling boost uses at most the wastegate's time constant: closing the
-throttle opens the diverter valve, as on any turbo petrol engine. The dead time of half a crank revolution is physical here: a cylinder
+throttle opens the diverter valve, as on any turbo petrol engine. The dead time of
+half a crank revolution is physical here: a cylinder
 latches its charge at BDC (start of compression) and fires 180 deg later. Spark
 retard, ignition cut and the rev limiter act at the cylinder's firing TDC, i.e.
 within one combustion. The crank is a lumped inertia plus the exact
@@ -281,7 +282,8 @@ def cylinder_pressure(phi: float, s: float, p0: float, p: np.ndarray) -> float:
     if phi <= math.pi or phi >= 3.0 * math.pi:
         return p0
     v = p[EngineParam.clearance_volume] + p[EngineParam.piston_area] * s
-    return p0 * ((p[EngineParam.clearance_volume] + p[EngineParam.swept_volume]) / v) ** p[EngineParam.polytropic_exponent]
+    v_total = p[EngineParam.clearance_volume] + p[EngineParam.swept_volume]
+    return p0 * (v_total / v) ** p[EngineParam.polytropic_exponent]
 
 
 @kernel
@@ -332,15 +334,18 @@ def turbo_time_constant(omega_avg: float, load: float, wastegate: float,
     """
     flow = max(omega_avg / p[EngineParam.turbo_reference_speed], 1e-3) * max(load, 0.05)
     tau = p[EngineParam.turbo_time_constant] * flow ** (-p[EngineParam.turbo_flow_exponent])
-    tau = min(p[EngineParam.turbo_time_constant_max], max(p[EngineParam.turbo_time_constant_min], tau))
-    tau = (1.0 - wastegate) * tau + wastegate * min(tau, p[EngineParam.turbo_time_constant_wastegate])
+    tau = min(p[EngineParam.turbo_time_constant_max],
+              max(p[EngineParam.turbo_time_constant_min], tau))
+    tau = ((1.0 - wastegate) * tau
+           + wastegate * min(tau, p[EngineParam.turbo_time_constant_wastegate]))
     return (1.0 - eturbo) * tau + eturbo * min(tau, p[EngineParam.turbo_time_constant_eassist])
 
 
 @kernel
 def filling_time_constant(omega_avg: float, load: float, p: np.ndarray) -> float:
     """Intake filling PT1 time constant, s: 4 pi V_m/(eta_v V_d omega), slower at low load."""
-    tau = p[EngineParam.filling_constant] / max(omega_avg, 1.0) * (1.0 + p[EngineParam.filling_load_factor] * (1.0 - load))
+    tau = (p[EngineParam.filling_constant] / max(omega_avg, 1.0)
+           * (1.0 + p[EngineParam.filling_load_factor] * (1.0 - load)))
     return min(tau, p[EngineParam.filling_time_constant_max])
 
 
@@ -418,8 +423,10 @@ def _crossed(phi_old: float, dphi: float, mark: float) -> bool:
 @kernel
 def _intake_pressure(x: np.ndarray, load_na: float, p: np.ndarray) -> float:
     """Start-of-compression pressure, Pa: manifold pressure from NA load plus boost."""
-    boost = p[EngineParam.boost_pressure_max] * min(1.0, max(0.0, x[EngineState.m_tc] / p[EngineParam.turbo_torque_peak]))
-    return p[EngineParam.manifold_pressure_closed] + (p[EngineParam.manifold_pressure_wot] - p[EngineParam.manifold_pressure_closed]) * load_na + boost
+    boost = p[EngineParam.boost_pressure_max] * min(
+        1.0, max(0.0, x[EngineState.m_tc] / p[EngineParam.turbo_torque_peak]))
+    p_closed = p[EngineParam.manifold_pressure_closed]
+    return p_closed + (p[EngineParam.manifold_pressure_wot] - p_closed) * load_na + boost
 
 
 @kernel
@@ -478,7 +485,8 @@ def engine_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
     omega_avg = averaged_speed(x)
 
     # --- air path: throttle PT1 -> maps -> filling PT1 / turbo PT1 -------------
-    x[EngineState.throttle] = pt1_advance(x[EngineState.throttle], _clip01(u[EngineIn.throttle]), k_throttle)
+    x[EngineState.throttle] = pt1_advance(x[EngineState.throttle],
+                                          _clip01(u[EngineIn.throttle]), k_throttle)
     thr = x[EngineState.throttle]
     # every map and full-load curve is over map_w: one bracket search for all
     iw, fw = bracket(tb.map_w, omega_avg)
@@ -489,7 +497,8 @@ def engine_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
     wastegate = _clip01(u[EngineIn.wastegate])
     eturbo = _clip01(u[EngineIn.eturbo])
     load_na = min(1.0, max(0.0, x[EngineState.m_na] / fl_na))
-    x[EngineState.m_na] = pt1(x[EngineState.m_na], m_na_map, filling_time_constant(omega_avg, load_na, p), dt)
+    x[EngineState.m_na] = pt1(x[EngineState.m_na], m_na_map,
+                              filling_time_constant(omega_avg, load_na, p), dt)
     m_tc_target = m_tc_map * (1.0 - wastegate)
     tau_tc = turbo_time_constant(omega_avg, load_na, wastegate, eturbo, p)
     if m_tc_target < x[EngineState.m_tc]:
@@ -497,10 +506,12 @@ def engine_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
         # as fast as an open wastegate when the throttle closes
         tau_tc = min(tau_tc, p[EngineParam.turbo_time_constant_wastegate])
     x[EngineState.m_tc] = pt1(x[EngineState.m_tc], m_tc_target, tau_tc, dt)
-    x[EngineState.m_em] = emotor_advance(x[EngineState.m_em], u[EngineIn.em_demand], omega, pe, k_em)
+    x[EngineState.m_em] = emotor_advance(x[EngineState.m_em], u[EngineIn.em_demand], omega,
+                                         pe, k_em)
 
     # --- cylinder-resolved torques at the current crank angle ------------------
-    r, lam, m_osc = p[EngineParam.crank_radius], p[EngineParam.crank_ratio], p[EngineParam.oscillating_mass]
+    r, lam = p[EngineParam.crank_radius], p[EngineParam.crank_ratio]
+    m_osc = p[EngineParam.oscillating_mass]
     m_mass = 0.0
     m_gas = 0.0
     m_comb = 0.0
@@ -517,7 +528,8 @@ def engine_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
         s, ds, dds = slider_crank_sc(sn, cs, r, lam)
         tm = m_osc * ds * dds * omega * omega           # eq. 31 via eqs. 49-50
         pc = cylinder_pressure(phi, s, x[EngineState.p0 + i], p)
-        tg = (pc - p[EngineParam.ambient_pressure]) * p[EngineParam.piston_area] * ds         # eq. 36, crankcase at ambient
+        # eq. 36, crankcase at ambient
+        tg = (pc - p[EngineParam.ambient_pressure]) * p[EngineParam.piston_area] * ds
         tcb = combustion_torque(phi, x[EngineState.comb_a + i], x[EngineState.comb_b + i])
         out[EngineOut.cyl_mass + i] = tm
         out[EngineOut.cyl_gas + i] = tg

@@ -22,13 +22,16 @@ class EngineModel:
         p, tb = data.p, data.tables
         self._p = p
         self.cylinders = int(p[engine.EngineParam.cylinders])
-        self.inertia = float(p[engine.EngineParam.crank_inertia])          # crank + oscillating-mass mean + P1 rotor
+        # crankshaft + P1 rotor reflected to the crank
+        self.inertia = float(p[engine.EngineParam.crank_inertia])
         self.rev_limit = float(p[engine.EngineParam.rev_limit])
         self.rev_limit_hysteresis = float(p[engine.EngineParam.rev_limit_hysteresis])
         self.min_firing_speed = float(p[engine.EngineParam.min_firing_speed])
         self.throttle_time_constant = float(p[engine.EngineParam.throttle_time_constant])
-        self.diverter_time_constant = float(p[engine.EngineParam.turbo_time_constant_wastegate])  # boost dump, throttle shut
-        self.friction_reference = float(p[engine.EngineParam.friction_reference])  # N*m at full load, rated speed
+        # boost dump through the diverter valve when the throttle shuts
+        self.diverter_time_constant = float(p[engine.EngineParam.turbo_time_constant_wastegate])
+        # N*m, friction at full load and rated speed
+        self.friction_reference = float(p[engine.EngineParam.friction_reference])
         self.friction_speed_share = float(p[engine.EngineParam.friction_speed_share])
         self.rated_speed = float(p[engine.EngineParam.rated_speed])
         self.speed_axis = tb.map_w                   # rad/s, of the maps below

@@ -219,9 +219,11 @@ def detent_force(x: float, p: np.ndarray) -> float:
 def stop_force(x: float, v: float, limit: float, p: np.ndarray) -> float:
     """Penalty contact of a stop at +-limit (N, pushes back towards the inside)."""
     if x > limit:
-        return -max(0.0, p[TransParam.contact_stiffness] * (x - limit) + p[TransParam.contact_damping] * v)
+        return -max(0.0, p[TransParam.contact_stiffness] * (x - limit)
+                    + p[TransParam.contact_damping] * v)
     if x < -limit:
-        return max(0.0, p[TransParam.contact_stiffness] * (-limit - x) - p[TransParam.contact_damping] * v)
+        return max(0.0, p[TransParam.contact_stiffness] * (-limit - x)
+                   - p[TransParam.contact_damping] * v)
     return 0.0
 
 
@@ -236,7 +238,8 @@ def cone_axial_force(xs: float, vs: float, indexed: bool, p: np.ndarray) -> floa
         return 0.0
     f = p[TransParam.presync_force]
     if xs > p[TransParam.block_position]:
-        f += max(0.0, p[TransParam.contact_stiffness] * (xs - p[TransParam.block_position]) + p[TransParam.contact_damping] * vs)
+        f += max(0.0, p[TransParam.contact_stiffness] * (xs - p[TransParam.block_position])
+                 + p[TransParam.contact_damping] * vs)
     return f
 
 
@@ -285,8 +288,9 @@ def _chambers_idle(xt: np.ndarray, tk: np.ndarray, r: int, p_line: float) -> boo
     and chamber pressures 0, piston still, line not negative. Then every term of its
     update below is exactly 0 and the update can be skipped (no flow, nothing drawn)."""
     return (tk[TransTick.p_valve + 2 * r] == 0.0 and tk[TransTick.p_valve + 2 * r + 1] == 0.0
-            and xt[TransState.cmd_minus + r] == 0.0 and xt[TransState.cmd_plus + r] == 0.0 and xt[TransState.p_minus + r] == 0.0
-            and xt[TransState.p_plus + r] == 0.0 and xt[TransState.v + r] == 0.0 and p_line >= 0.0)
+            and xt[TransState.cmd_minus + r] == 0.0 and xt[TransState.cmd_plus + r] == 0.0
+            and xt[TransState.p_minus + r] == 0.0 and xt[TransState.p_plus + r] == 0.0
+            and xt[TransState.v + r] == 0.0 and p_line >= 0.0)
 
 
 @inlined_kernel
@@ -303,13 +307,14 @@ def hydraulics_step(xt: np.ndarray, tk: np.ndarray, p: np.ndarray, dt: float) ->
         v = xt[TransState.v + r]
         if _chambers_idle(xt, tk, r, p_line):
             continue
-        xt[TransState.cmd_minus + r] = valve_command_advance(xt[TransState.cmd_minus + r], tk[TransTick.p_valve + 2 * r], p_line, lag)
-        xt[TransState.cmd_plus + r] = valve_command_advance(xt[TransState.cmd_plus + r], tk[TransTick.p_valve + 2 * r + 1], p_line,
-                                              lag)
-        q_m = valve_flow(xt[TransState.p_minus + r], xt[TransState.cmd_minus + r], p)
-        q_p = valve_flow(xt[TransState.p_plus + r], xt[TransState.cmd_plus + r], p)
-        xt[TransState.p_minus + r] = chamber_step(xt[TransState.p_minus + r], q_m, -area * v, p, dt)
-        xt[TransState.p_plus + r] = chamber_step(xt[TransState.p_plus + r], q_p, area * v, p, dt)
+        cm, cp = TransState.cmd_minus + r, TransState.cmd_plus + r
+        pm, pp = TransState.p_minus + r, TransState.p_plus + r
+        xt[cm] = valve_command_advance(xt[cm], tk[TransTick.p_valve + 2 * r], p_line, lag)
+        xt[cp] = valve_command_advance(xt[cp], tk[TransTick.p_valve + 2 * r + 1], p_line, lag)
+        q_m = valve_flow(xt[pm], xt[cm], p)
+        q_p = valve_flow(xt[pp], xt[cp], p)
+        xt[pm] = chamber_step(xt[pm], q_m, -area * v, p, dt)
+        xt[pp] = chamber_step(xt[pp], q_p, area * v, p, dt)
         q_use += max(0.0, q_m) + max(0.0, q_p)
     p_set = tk[TransTick.p_set]
     xt[TransState.p_line] = line_pressure_advance(p_line, p_set, q_use, p, dt)
@@ -356,7 +361,8 @@ def gearbox_step(xt: np.ndarray, xl: np.ndarray, t2: float, t_ds: float,
                 cap = td.cone_gain[gear] * f_axial[owner]
                 slip = w_in / r - w_out
                 t_st = stick_torque(t_a, j_in, t_b, j_out, r)
-                t_c, stuck = karnopp(slip, t_st, cap * p[TransParam.cone_friction_static_ratio], cap, p[TransParam.sync_stick_band])
+                t_c, stuck = karnopp(slip, t_st, cap * p[TransParam.cone_friction_static_ratio],
+                                     cap, p[TransParam.sync_stick_band])
             else:
                 gear = -1
     if gear < 0:
@@ -402,15 +408,18 @@ def rails_step(xt: np.ndarray, xl: np.ndarray, f_axial: np.ndarray,
         f_p = area * (xt[TransState.p_plus + r] - xt[TransState.p_minus + r])
         f_end = stop_force(x, v, p[TransParam.end_position], p)
         f_cone = side * f_axial[r]
-        f_pin = stop_force(x, v, p[TransParam.free_travel], p) if pinned else 0.0     # interlock pin
+        # interlock pin
+        f_pin = stop_force(x, v, p[TransParam.free_travel], p) if pinned else 0.0
         if pinned and abs(x) > p[TransParam.free_travel] + 5e-5:
             xl[Ledger.faults] = float(int(xl[Ledger.faults]) | signals.FAULT_INTERLOCK)
         f_s, f_d = p[TransParam.fork_friction_static], p[TransParam.fork_friction_dynamic]
         if engaged >= 0 and int(td.rail[engaged]) == r:
-            lock = p[TransParam.dog_friction] * abs(xt[TransState.dog_torque]) / p[TransParam.dog_radius]
+            lock = (p[TransParam.dog_friction] * abs(xt[TransState.dog_torque])
+                    / p[TransParam.dog_radius])
             f_s += lock
             f_d += lock
-        if sleeve_held(v, abs(f_p) + p[TransParam.detent_force] + abs(f_end) + abs(f_cone) + abs(f_pin), f_s):
+        f_bound = abs(f_p) + p[TransParam.detent_force] + abs(f_end) + abs(f_cone) + abs(f_pin)
+        if sleeve_held(v, f_bound, f_s):
             # at rest and held by rail friction whatever the detent (|F| <= f_detent)
             # adds: sleeve_step's stuck branch, without evaluating the detent's sine
             xt[TransState.v + r] = 0.0

@@ -88,7 +88,8 @@ def slip_advance(kappa: float, v_slip: float, v: float, p: np.ndarray,
 def rear_wheel_load(a_x: float, grade: float, p: np.ndarray) -> float:
     """Normal load of one rear wheel (N), static share plus load transfer m a h / L."""
     cos_g = 1.0 / math.sqrt(1.0 + grade * grade)
-    fz = p[VehicleParam.mass] * (p[VehicleParam.gravity] * cos_g * p[VehicleParam.rear_axle_share] + a_x * p[VehicleParam.cg_height] / p[VehicleParam.wheelbase])
+    fz = p[VehicleParam.mass] * (p[VehicleParam.gravity] * cos_g * p[VehicleParam.rear_axle_share]
+                                 + a_x * p[VehicleParam.cg_height] / p[VehicleParam.wheelbase])
     return max(0.0, 0.5 * fz)
 
 
@@ -102,8 +103,10 @@ def road_forces(v: float, grade: float, brake: float, p: np.ndarray) -> tuple[fl
     cos_g = 1.0 / math.sqrt(1.0 + grade * grade)
     f_aero = p[VehicleParam.aero_factor] * v * abs(v)
     f_grade = p[VehicleParam.mass] * p[VehicleParam.gravity] * sin_g
-    f_coulomb = (p[VehicleParam.rolling_resistance] * p[VehicleParam.mass] * p[VehicleParam.gravity] * cos_g
-                 + brake * p[VehicleParam.brake_torque_max] * p[VehicleParam.brake_front_share] / p[VehicleParam.wheel_radius])
+    f_coulomb = (p[VehicleParam.rolling_resistance] * p[VehicleParam.mass]
+                 * p[VehicleParam.gravity] * cos_g
+                 + brake * p[VehicleParam.brake_torque_max] * p[VehicleParam.brake_front_share]
+                 / p[VehicleParam.wheel_radius])
     return f_aero + f_grade, f_coulomb
 
 
@@ -119,8 +122,8 @@ def steady_top_speed(p: np.ndarray, wheel_power: float) -> float:
 
 @inlined_kernel
 def rear_wheel_step(w: float, kappa: float, v: float, fz: float, t_ds: float, t_brake: float,
-                decay: float, p: np.ndarray,
-                dt: float) -> tuple[float, float, float, float, float]:
+                    decay: float, p: np.ndarray,
+                    dt: float) -> tuple[float, float, float, float, float]:
     """One rear wheel over dt: tyre slip and force, brake (Karnopp against ground), speed.
 
     decay: :func:`plant.vehicle.slip_decay` (v, dt). Returns (kappa, tyre force N,
@@ -148,18 +151,21 @@ def wheels_and_body_step(xv: np.ndarray, xl: np.ndarray, grade: float, brake: fl
     p = vd.p
     v = xv[VehicleState.speed]
     fz = rear_wheel_load(xv[VehicleState.accel], grade, p)
-    t_brake = brake * p[VehicleParam.brake_torque_max] * (1.0 - p[VehicleParam.brake_front_share]) * 0.5
+    t_brake = (brake * p[VehicleParam.brake_torque_max]
+               * (1.0 - p[VehicleParam.brake_front_share]) * 0.5)
     decay = slip_decay(v, p, dt)
-    k_l, f_l, w_l, eb_l, et_l = rear_wheel_step(xv[VehicleState.wheel_speed_l], xv[VehicleState.slip_l], v, fz, t_ds, t_brake, decay,
-                                            p, dt)
-    if xv[VehicleState.wheel_speed_r] == xv[VehicleState.wheel_speed_l] and xv[VehicleState.slip_r] == xv[VehicleState.slip_l]:
+    w_l, k_l = xv[VehicleState.wheel_speed_l], xv[VehicleState.slip_l]
+    w_r, k_r = xv[VehicleState.wheel_speed_r], xv[VehicleState.slip_r]
+    same = w_r == w_l and k_r == k_l
+    k_l, f_l, w_l, eb_l, et_l = rear_wheel_step(w_l, k_l, v, fz, t_ds, t_brake, decay, p, dt)
+    if same:
         # same state, same driveshaft torque, load and brake: the right wheel's step is
         # the left one's (the driveline is symmetric, so this is the usual case)
         k_r, f_r, w_r, eb_r, et_r = k_l, f_l, w_l, eb_l, et_l
     else:
-        k_r, f_r, w_r, eb_r, et_r = rear_wheel_step(xv[VehicleState.wheel_speed_r], xv[VehicleState.slip_r], v, fz, t_ds, t_brake,
-                                                decay, p, dt)
-    xv[VehicleState.slip_l], xv[VehicleState.wheel_speed_l], xv[VehicleState.slip_r], xv[VehicleState.wheel_speed_r] = k_l, w_l, k_r, w_r
+        k_r, f_r, w_r, eb_r, et_r = rear_wheel_step(w_r, k_r, v, fz, t_ds, t_brake, decay, p, dt)
+    xv[VehicleState.slip_l], xv[VehicleState.wheel_speed_l] = k_l, w_l
+    xv[VehicleState.slip_r], xv[VehicleState.wheel_speed_r] = k_r, w_r
     xl[Ledger.brakes] += eb_l
     xl[Ledger.tyre_slip] += et_l
     xl[Ledger.brakes] += eb_r
@@ -174,7 +180,8 @@ def wheels_and_body_step(xv: np.ndarray, xl: np.ndarray, grade: float, brake: fl
     v_mid = 0.5 * (v + v_new)
     f_aero_grade = f_road
     xl[Ledger.aero] += p[VehicleParam.aero_factor] * v_mid * abs(v_mid) * v_mid * dt
-    xl[Ledger.grade_potential] += (f_aero_grade - p[VehicleParam.aero_factor] * v_mid * abs(v_mid)) * v_mid * dt
+    xl[Ledger.grade_potential] += ((f_aero_grade - p[VehicleParam.aero_factor] * v_mid * abs(v_mid))
+                                   * v_mid * dt)
     xl[Ledger.rolling] += abs(fr) * abs(v_mid) * dt
     xv[VehicleState.accel] = (v_new - v) / dt
     xv[VehicleState.speed] = v_new
