@@ -34,6 +34,7 @@ from plant.friction import karnopp, lock_speeds, stick_torque
 from plant.jit import inlined_kernel, kernel
 from plant.layout import N_FACES_MAX, pack, param_layout, state_layout
 from plant.ledger import Ledger
+from plant.signals import Output
 from plant.params import ClutchParams
 from plant.tables import interp1_clamped
 
@@ -175,3 +176,22 @@ def clutch_step(xc: np.ndarray, xl: np.ndarray, demand: float, t1: float, t2: fl
     xc[ClutchState.secondary_speed] = w_s_new
     xc[ClutchState.torque] = tc
     split_torque(tc, forces, total, face_t, p)
+
+
+@kernel
+def clutch_outputs(x: np.ndarray, y: np.ndarray) -> None:
+    """The clutch's entries of the plant output vector (plant.signals)."""
+    y[Output.clutch_torque] = x[ClutchState.torque]
+    y[Output.clutch_primary_speed] = x[ClutchState.primary_speed]
+    y[Output.clutch_secondary_speed] = x[ClutchState.secondary_speed]
+    y[Output.clutch_position] = x[ClutchState.position]
+    y[Output.clutch_clamp_force] = x[ClutchState.forces]
+    for k in range(N_FACES_MAX):
+        y[Output.clamp_force_1 + k] = x[ClutchState.forces + k]
+        y[Output.face_torque_1 + k] = x[ClutchState.face_torque + k]
+
+
+def clutch_kinetic_energy(x: np.ndarray, p: np.ndarray) -> float:
+    """Kinetic energy of primary and secondary, J."""
+    return 0.5 * (p[ClutchParam.primary_inertia] * x[ClutchState.primary_speed] ** 2
+                  + p[ClutchParam.secondary_inertia] * x[ClutchState.secondary_speed] ** 2)

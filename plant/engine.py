@@ -40,6 +40,7 @@ from plant.emotor import emotor_advance, emotor_lag, pack_emotor, reflected_iner
 from plant.jit import inlined_kernel, kernel
 from plant.layout import N_CYL_MAX, pack, param_layout, size_of, state_layout
 from plant.tables import bracket, interp1_clamped, interp2_clamped, lookup1, lookup2
+from plant.signals import Output
 from plant.params import (EngineCombustion, EngineDelays, EngineGeometry, EngineInterventions,
                           EngineParams, EngineTorque, PlantParams, firing_tdc_angles)
 
@@ -657,3 +658,26 @@ def engine_record(x: np.ndarray, u: np.ndarray, p: np.ndarray, pe: np.ndarray,
         for _ in range(every):
             engine_advance(x, u, p, pe, tb, dt, k_throttle, k_em, fixed_speed, out)
         hist[k, :] = out
+
+
+@kernel
+def engine_outputs(x: np.ndarray, eo: np.ndarray, y: np.ndarray) -> None:
+    """The engine's entries of the plant output vector (plant.signals)."""
+    y[Output.crank_angle] = x[EngineState.theta]
+    y[Output.engine_speed] = x[EngineState.omega]
+    y[Output.engine_speed_avg] = eo[EngineOut.omega_avg]
+    y[Output.engine_torque] = eo[EngineOut.m_eng]
+    y[Output.engine_torque_mean] = eo[EngineOut.m_eff]
+    y[Output.emotor_torque] = eo[EngineOut.m_em]
+    y[Output.turbo_torque] = eo[EngineOut.m_tc]
+
+
+def engine_kinetic_energy(x: np.ndarray, data: EngineData) -> float:
+    """Kinetic energy of crank, P1 rotor and the oscillating masses at their angle, J."""
+    p, tb = data.p, data.tables
+    j = p[EngineParam.crank_inertia]
+    for i in range(int(p[EngineParam.cylinders])):
+        phi = (x[EngineState.theta] - tb.delta[i]) % FOUR_PI
+        ds = slider_crank(phi, p[EngineParam.crank_radius], p[EngineParam.crank_ratio])[1]
+        j += p[EngineParam.oscillating_mass] * ds ** 2
+    return 0.5 * j * x[EngineState.omega] ** 2

@@ -28,25 +28,26 @@ from typing import NamedTuple
 import numpy as np
 
 from plant import signals as S
-from plant.clutch import ClutchData, ClutchParam, ClutchState, clutch_step, pack_clutch
-from plant.driveline import (DrivelineParam, DrivelineState, coupling_torques,
-                             driveshaft_speed_difference, pack_driveline, spring_energy,
-                             twist_step)
+from plant.clutch import (ClutchData, ClutchState, clutch_kinetic_energy, clutch_outputs,
+                          clutch_step, pack_clutch)
+from plant.driveline import (DrivelineState, coupling_torques, driveshaft_speed_difference,
+                             pack_driveline, spring_energy, twist_step)
 from plant.engine import (EngineData, EngineIn, EngineOut, EngineParam, EngineState,
-                          EngineTick, FOUR_PI, engine_advance, engine_initialize,
-                          new_engine_state, pack_engine, slider_crank, step_factors)
+                          EngineTick, engine_advance, engine_initialize, engine_kinetic_energy,
+                          engine_outputs, new_engine_state, pack_engine, step_factors)
 from plant.errors import ParameterError, PlantStateError
 from plant.jit import entry_point, flush_tiny, inlined_kernel, kernel
-from plant.layout import N_FACES_MAX, N_RAILS, size_of
+from plant.layout import N_RAILS, size_of
 from plant.ledger import ENERGY_SLOTS, Ledger
 from plant.params import PlantParams, load_params
 from plant.signals import Input, Output
-from plant.transmission import (TransParam, TransState, TransTick, TransmissionData,
-                                cone_forces, gearbox_step, hydraulics_step, pack_transmission,
-                                rails_step, tick_constants, transmission_initialize)
+from plant.transmission import (TransState, TransTick, TransmissionData, cone_forces,
+                                gearbox_step, hydraulics_step, pack_transmission, rails_step,
+                                tick_constants, transmission_initialize,
+                                transmission_kinetic_energy, transmission_outputs)
 from plant.units import RPM
-from plant.vehicle import (VehicleData, VehicleParam, VehicleState, pack_vehicle,
-                           wheels_and_body_step)
+from plant.vehicle import (VehicleData, VehicleState, pack_vehicle, vehicle_kinetic_energy,
+                           vehicle_outputs, wheels_and_body_step)
 
 
 class PlantData(NamedTuple):
@@ -204,42 +205,16 @@ def _faults(xe: np.ndarray, xt: np.ndarray, xl: np.ndarray, eo: np.ndarray,
 
 @kernel
 def _write_outputs(x: PlantState, eo: np.ndarray, y: np.ndarray) -> None:
-    xe, xc, xt, xk, xv, xl = x.engine, x.clutch, x.trans, x.driveline, x.vehicle, x.ledger
-    y[Output.time] = xl[Ledger.time]
-    y[Output.crank_angle] = xe[EngineState.theta]
-    y[Output.engine_speed] = xe[EngineState.omega]
-    y[Output.engine_speed_avg] = eo[EngineOut.omega_avg]
-    y[Output.engine_torque] = eo[EngineOut.m_eng]
-    y[Output.engine_torque_mean] = eo[EngineOut.m_eff]
-    y[Output.emotor_torque] = eo[EngineOut.m_em]
-    y[Output.turbo_torque] = eo[EngineOut.m_tc]
-    y[Output.clutch_torque] = xc[ClutchState.torque]
-    y[Output.clutch_primary_speed] = xc[ClutchState.primary_speed]
-    y[Output.clutch_secondary_speed] = xc[ClutchState.secondary_speed]
-    y[Output.clutch_position] = xc[ClutchState.position]
-    y[Output.clutch_clamp_force] = xc[ClutchState.forces]
-    for k in range(N_FACES_MAX):
-        y[Output.clamp_force_1 + k] = xc[ClutchState.forces + k]
-        y[Output.face_torque_1 + k] = xc[ClutchState.face_torque + k]
-    y[Output.input_shaft_speed] = xt[TransState.input_speed]
-    y[Output.output_shaft_speed] = xt[TransState.output_speed]
-    for r in range(N_RAILS):
-        y[Output.fork_a + r] = xt[TransState.x + r]
-        y[Output.pressure_a_minus + 2 * r] = xt[TransState.p_minus + r]
-        y[Output.pressure_a_minus + 2 * r + 1] = xt[TransState.p_plus + r]
-    y[Output.line_pressure] = xt[TransState.p_line]
-    y[Output.engaged_gear] = xt[TransState.engaged]
-    y[Output.wheel_speed_rl] = xv[VehicleState.wheel_speed_l]
-    y[Output.wheel_speed_rr] = xv[VehicleState.wheel_speed_r]
-    y[Output.vehicle_speed] = xv[VehicleState.speed]
-    y[Output.vehicle_accel] = xv[VehicleState.accel]
-    y[Output.driveshaft_torque] = xk[DrivelineState.driveshaft_torque]
-    y[Output.sync_slip] = xt[TransState.sync_slip]
-    y[Output.sync_torque] = xt[TransState.sync_torque]
-    y[Output.dog_torque] = xt[TransState.dog_torque]
-    y[Output.energy_clutch] = xl[Ledger.clutch]
-    y[Output.energy_sync] = xl[Ledger.synchronizers]
-    y[Output.fault_flags] = xl[Ledger.faults]
+    """The plant's output vector (plant.signals): each component writes its own."""
+    engine_outputs(x.engine, eo, y)
+    clutch_outputs(x.clutch, y)
+    transmission_outputs(x.trans, y)
+    vehicle_outputs(x.vehicle, y)
+    y[Output.driveshaft_torque] = x.driveline[DrivelineState.driveshaft_torque]
+    y[Output.time] = x.ledger[Ledger.time]
+    y[Output.energy_clutch] = x.ledger[Ledger.clutch]
+    y[Output.energy_sync] = x.ledger[Ledger.synchronizers]
+    y[Output.fault_flags] = x.ledger[Ledger.faults]
 
 
 @kernel
@@ -466,26 +441,11 @@ class Plant:
     def stored_energy(self) -> float:
         """Kinetic energy of every inertia plus spring energy of every coupling, J."""
         pd, x = self.data, self.x
-        ep, tb = pd.engine.p, pd.engine.tables
-        theta = x.engine[EngineState.theta]
-        j_e = ep[EngineParam.crank_inertia]
-        for i in range(int(ep[EngineParam.cylinders])):
-            phi = (theta - tb.delta[i]) % FOUR_PI
-            j_e += ep[EngineParam.oscillating_mass] * slider_crank(
-                phi, ep[EngineParam.crank_radius], ep[EngineParam.crank_ratio])[1] ** 2
-        cp, tp, vp = pd.clutch.p, pd.trans.p, pd.vehicle.p
-        xc, xt, xv = x.clutch, x.trans, x.vehicle
-        kinetic = 0.5 * (j_e * x.engine[EngineState.omega] ** 2
-                         + cp[ClutchParam.primary_inertia] * xc[ClutchState.primary_speed] ** 2
-                         + cp[ClutchParam.secondary_inertia]
-                         * xc[ClutchState.secondary_speed] ** 2
-                         + tp[TransParam.input_inertia] * xt[TransState.input_speed] ** 2
-                         + tp[TransParam.output_inertia] * xt[TransState.output_speed] ** 2
-                         + vp[VehicleParam.rear_wheel_inertia]
-                         * (xv[VehicleState.wheel_speed_l] ** 2
-                            + xv[VehicleState.wheel_speed_r] ** 2)
-                         + vp[VehicleParam.equivalent_mass] * xv[VehicleState.speed] ** 2)
-        return float(kinetic + spring_energy(x.driveline, pd.driveline))
+        return float(engine_kinetic_energy(x.engine, pd.engine)
+                     + clutch_kinetic_energy(x.clutch, pd.clutch.p)
+                     + transmission_kinetic_energy(x.trans, pd.trans.p)
+                     + vehicle_kinetic_energy(x.vehicle, pd.vehicle.p)
+                     + spring_energy(x.driveline, pd.driveline))
 
     def energy_ledger(self) -> dict[str, float]:
         """Work put in by engine and motor, and every dissipation/potential sink, J."""

@@ -48,6 +48,7 @@ from plant.friction import ground_friction, karnopp, lock_speeds, stick_torque
 from plant.jit import inlined_kernel, kernel
 from plant.layout import N_RAILS, pack, param_layout, state_layout
 from plant.ledger import Ledger
+from plant.signals import Output
 from plant.params import DrivelineParams, TransmissionParams
 from plant.tables import interp1_clamped
 
@@ -493,3 +494,25 @@ def transmission_initialize(x: np.ndarray, td: TransmissionData, gear: int,
         x[TransState.x + r] = td.side[g] * td.p[TransParam.end_position]
         x[TransState.indexed + r] = 1.0
         x[TransState.owner] = float(r)
+
+
+@kernel
+def transmission_outputs(x: np.ndarray, y: np.ndarray) -> None:
+    """The transmission's entries of the plant output vector (plant.signals)."""
+    y[Output.input_shaft_speed] = x[TransState.input_speed]
+    y[Output.output_shaft_speed] = x[TransState.output_speed]
+    for r in range(N_RAILS):
+        y[Output.fork_a + r] = x[TransState.x + r]
+        y[Output.pressure_a_minus + 2 * r] = x[TransState.p_minus + r]
+        y[Output.pressure_a_minus + 2 * r + 1] = x[TransState.p_plus + r]
+    y[Output.line_pressure] = x[TransState.p_line]
+    y[Output.engaged_gear] = x[TransState.engaged]
+    y[Output.sync_slip] = x[TransState.sync_slip]
+    y[Output.sync_torque] = x[TransState.sync_torque]
+    y[Output.dog_torque] = x[TransState.dog_torque]
+
+
+def transmission_kinetic_energy(x: np.ndarray, p: np.ndarray) -> float:
+    """Kinetic energy of the input and output side, J."""
+    return 0.5 * (p[TransParam.input_inertia] * x[TransState.input_speed] ** 2
+                  + p[TransParam.output_inertia] * x[TransState.output_speed] ** 2)

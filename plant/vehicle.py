@@ -26,6 +26,7 @@ from plant.friction import ground_friction
 from plant.jit import inlined_kernel, kernel
 from plant.layout import pack, param_layout, state_layout
 from plant.ledger import Ledger
+from plant.signals import Output
 from plant.params import VehicleParams
 
 V_STICK = 1e-3      # m/s, Karnopp band of the body
@@ -186,3 +187,19 @@ def wheels_and_body_step(xv: np.ndarray, xl: np.ndarray, grade: float, brake: fl
     xv[VehicleState.accel] = (v_new - v) / dt
     xv[VehicleState.speed] = v_new
     xv[VehicleState.distance] += v_mid * dt
+
+
+@kernel
+def vehicle_outputs(x: np.ndarray, y: np.ndarray) -> None:
+    """The vehicle's entries of the plant output vector (plant.signals)."""
+    y[Output.wheel_speed_rl] = x[VehicleState.wheel_speed_l]
+    y[Output.wheel_speed_rr] = x[VehicleState.wheel_speed_r]
+    y[Output.vehicle_speed] = x[VehicleState.speed]
+    y[Output.vehicle_accel] = x[VehicleState.accel]
+
+
+def vehicle_kinetic_energy(x: np.ndarray, p: np.ndarray) -> float:
+    """Kinetic energy of the rear wheels and the body (front wheels in its mass), J."""
+    return 0.5 * (p[VehicleParam.rear_wheel_inertia]
+                  * (x[VehicleState.wheel_speed_l] ** 2 + x[VehicleState.wheel_speed_r] ** 2)
+                  + p[VehicleParam.equivalent_mass] * x[VehicleState.speed] ** 2)
