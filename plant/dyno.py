@@ -12,7 +12,6 @@ tests use it. Three experiments, after thesis 5.2:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +19,7 @@ import numpy as np
 from plant import engine as E
 from plant.layout import size_of
 from plant.params import PlantParams
+from plant.units import DEG
 
 
 @dataclass(frozen=True)
@@ -74,7 +74,7 @@ def fixed_speed_cycle(params: PlantParams, omega: float, cmd: EngineCommand,
     x = E.new_engine_state()
     E.engine_initialize(x, data, omega, cmd.throttle)
     u = cmd.vector()
-    dt = math.radians(step_deg) / omega
+    dt = step_deg * DEG / omega
     n = int(round(720.0 / step_deg))
     # settle until the air path and all latches are steady (at least 0.5 s)
     n_settle = max(settle_cycles * n, int(0.5 / dt))

@@ -5,6 +5,8 @@ Hierarchy (modelled on python-can's ``can.exceptions``)::
     PlantError                  root of everything the plant raises
      +-- ParameterError         (also ValueError) a bad parameter file or value
      +-- PlantStateError        (also RuntimeError) a lifecycle call in the wrong state
+     +-- SyncCalibrationError   (also RuntimeError) a reference shift does not
+                                synchronise, or a sync-time target cannot be met
 """
 
 from __future__ import annotations
@@ -30,3 +32,7 @@ class ParameterError(PlantError, ValueError):
 
 class PlantStateError(PlantError, RuntimeError):
     """A lifecycle method was called in a state that does not allow it."""
+
+
+class SyncCalibrationError(PlantError, RuntimeError):
+    """A reference shift does not synchronise, or a sync-time target cannot be met."""

@@ -31,7 +31,7 @@ from typing import Any, get_type_hints
 import numpy as np
 
 from plant.errors import ParameterError
-from plant.units import UNITS
+from plant.units import DEG, UNITS
 
 DEFAULT_PARAMS = "sportscar.toml"
 
@@ -159,7 +159,7 @@ class EngineCombustion:
     manifold_pressure_closed: float = scalar("Pa", 1e4, 1.2e5)
     manifold_pressure_wot: float = scalar("Pa", 5e4, 1.2e5)
     boost_pressure_max: float = scalar("Pa", 0.0, 4e5)
-    phi_max: float = scalar("rad", math.radians(3), math.radians(60))
+    phi_max: float = scalar("rad", 3 * DEG, 60 * DEG)
     min_firing_speed: float = scalar("rad/s", 0.0, 200.0)
 
 
@@ -244,7 +244,7 @@ class EngineDelays:
 class EngineInterventions:
     """Ignition retard, ignition cut, rev limiter (fuel cut)."""
 
-    retard_efficiency: Curve = curve("rad", (0.0, math.radians(90)), "1", (0.0, 1.0))
+    retard_efficiency: Curve = curve("rad", (0.0, 90 * DEG), "1", (0.0, 1.0))
     rev_limit: float = scalar("rad/s", 100.0, 2500.0)
     rev_limit_hysteresis: float = scalar("rad/s", 0.0, 200.0)
 
@@ -395,7 +395,7 @@ class TransmissionParams:
     # synchronizers, one per gear
     cone_count: list[int] = integers(1, 4)
     cone_radius: list[float] = vector("m", 0.01, 0.2)
-    cone_angle: float = scalar("rad", math.radians(3), math.radians(15))
+    cone_angle: float = scalar("rad", 3 * DEG, 15 * DEG)
     cone_friction: list[float] = vector("1", 0.02, 0.5)
     cone_friction_static_ratio: float = scalar("1", 1.0, 2.0)
     sync_stick_band: float = scalar("rad/s", 1e-4, 10.0)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant.layout import N_FACES_MAX, N_RAILS, state_layout
+from plant.units import DEG
 
 RAILS = ("a", "b", "c", "d")
 assert len(RAILS) == N_RAILS
@@ -44,7 +45,7 @@ def _valve_inputs() -> list[Signal]:
 
 INPUTS: tuple[Signal, ...] = (
     Signal("throttle", "1", 0.0, 1.0, "throttle demand (ECU)"),
-    Signal("ignition_retard", "rad", 0.0, math.radians(60), "ignition retard from base timing (ECU)"),
+    Signal("ignition_retard", "rad", 0.0, 60 * DEG, "ignition retard from base timing (ECU)"),
     Signal("ignition_cut", "1", 0.0, 6.0, "cylinders cut per 6 firings (ECU)"),
     Signal("emotor_demand", "1", -1.0, 1.0, "P1 motor torque demand, fraction of available (ECU)"),
     Signal("eturbo_assist", "1", 0.0, 1.0, "electric turbo assist (ECU)"),

@@ -37,7 +37,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from plant import signals as S
-from plant.errors import PlantError
+from plant.errors import SyncCalibrationError
 from plant.params import PlantParams, TransmissionParams
 from plant.clutch import ClutchState
 from plant.plant import OperatingPoint, Plant
@@ -53,10 +53,6 @@ MU_RANGE: tuple[float, float] = next(
 _Y = S.OUTPUT_INDEX
 Y_TIME, Y_SLIP, Y_TORQUE, Y_GEAR = (_Y["time"], _Y["sync_slip"], _Y["sync_torque"],
                                     _Y["engaged_gear"])
-
-
-class SyncCalibrationError(PlantError):
-    """A reference shift does not synchronise, or a target cannot be met."""
 
 
 @dataclass(frozen=True)

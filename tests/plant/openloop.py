@@ -12,6 +12,7 @@ import numpy as np
 
 from plant import signals as S
 from plant.plant import OperatingPoint, Plant
+from plant.units import KMH
 
 # input -> (times in ms, values in SI), linear between points, held outside
 RAMPS = {
@@ -35,7 +36,7 @@ def _position(pl: Plant, rail: str, target: float, i_max: float = 1.0) -> None:
 def run_upshift(substeps: int | None = None, params=None) -> tuple[Plant, np.ndarray]:
     """Run the shift from gear 1 at 50 km/h, half throttle; returns plant and trace."""
     pl = Plant(params, substeps)
-    pl.initialize(OperatingPoint(gear=1, vehicle_speed=50 / 3.6, throttle=0.5))
+    pl.initialize(OperatingPoint(gear=1, vehicle_speed=50 * KMH, throttle=0.5))
     pl.set_input("line_valve", 1.0)
     trace = np.zeros((DURATION_MS, len(S.OUTPUTS)))
     phase = "drive"

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import math
 
 import pytest
 
 from plant import emotor as M
+from plant.units import RPM
 
-RPM = math.pi / 30.0
 
 
 @pytest.mark.parametrize("rpm", [0, 500, 2000, 3580, 4000, 6000, 7999])

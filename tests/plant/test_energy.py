@@ -6,13 +6,14 @@ import pytest
 
 from openloop import column, run_upshift
 from plant.plant import OperatingPoint, Plant
+from plant.units import KMH
 
 
 def test_energy_balance_over_a_full_shift_closes_within_one_percent():
     """Engine + motor work = change of kinetic and spring energy + clutch, synchronizer,
     dog, damper, drag, tyre, aero, rolling, brake and grade terms (within 1 %)."""
     start = Plant()
-    start.initialize(OperatingPoint(gear=1, vehicle_speed=50 / 3.6, throttle=0.5))
+    start.initialize(OperatingPoint(gear=1, vehicle_speed=50 * KMH, throttle=0.5))
     e0 = start.stored_energy()
     pl, trace = run_upshift()
     assert column(trace, "engaged_gear")[-1] == 2

@@ -10,8 +10,8 @@ import pytest
 from plant import engine as E
 from plant.layout import size_of
 from plant.dyno import EngineCommand
+from plant.units import RPM
 
-RPM = math.pi / 30.0
 
 
 def _engine(data, rpm, throttle, p=None):

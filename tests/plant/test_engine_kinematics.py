@@ -10,8 +10,8 @@ import pytest
 from plant import engine as E
 from plant.dyno import EngineCommand, fixed_speed_cycle
 from plant.params import firing_tdc_angles
+from plant.units import DEG, RPM
 
-RPM = math.pi / 30.0
 
 
 @pytest.mark.parametrize("phi", np.linspace(0.01, 4 * math.pi - 0.01, 37))
@@ -34,7 +34,7 @@ def test_piston_travel_is_zero_at_tdc_and_stroke_at_bdc():
 def test_exact_kinematics_differ_from_the_truncated_series():
     """Eq. 30 is used, not the 2nd-order series (32): they differ by ~lam^3 terms."""
     r, lam = 0.041, 0.29
-    phi = math.radians(60)
+    phi = 60 * DEG
     series = r * (1 + lam / 4 - math.cos(phi) - lam / 4 * math.cos(2 * phi))
     exact = E.slider_crank(phi, r, lam)[0]
     assert abs(exact - series) > 1e-6 * r
@@ -42,7 +42,7 @@ def test_exact_kinematics_differ_from_the_truncated_series():
 
 def test_v6_fires_evenly_every_120_deg(params):
     g = params.engine.geometry
-    delta = np.degrees(firing_tdc_angles(g))
+    delta = firing_tdc_angles(g) / DEG
     seq = [delta[c - 1] for c in g.firing_order]
     assert np.allclose(np.diff(seq), 120.0, atol=1e-9)
     assert delta[0] == 0.0

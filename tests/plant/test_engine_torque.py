@@ -10,8 +10,8 @@ import pytest
 from plant import engine as E
 from plant.layout import size_of
 from plant.dyno import EngineCommand, fixed_speed_cycle
+from plant.units import DEG, RPM
 
-RPM = math.pi / 30.0
 
 
 def _map_indicated(data, omega, throttle):
@@ -35,13 +35,13 @@ def test_pulse_peaks_at_phi_max(params, data):
     tr = fixed_speed_cycle(params, 3000 * RPM, EngineCommand(throttle=0.5), step_deg=0.25,
                            settle_cycles=1, data=data)
     comb = tr.cylinders(E.EngineOut.cyl_comb)[:, 0]
-    peak_deg = math.degrees(tr[E.EngineOut.theta][np.argmax(comb)])
-    assert peak_deg == pytest.approx(360 + math.degrees(params.engine.combustion.phi_max),
+    peak_deg = tr[E.EngineOut.theta][np.argmax(comb)] / DEG
+    assert peak_deg == pytest.approx(360 + params.engine.combustion.phi_max / DEG,
                                      abs=0.26)
 
 
 def test_pulse_integral_closed_form():
-    b = 2 / math.radians(15)
+    b = 2 / (15 * DEG)
     phi = np.linspace(0, math.pi, 200001)
     numeric = np.trapezoid(phi ** 2 * np.exp(-b * phi), phi)
     assert E.pulse_integral(b) == pytest.approx(numeric, rel=1e-9)
@@ -115,7 +115,7 @@ def test_ignition_cut_reduces_mean_by_cut_fraction(params, data, cut):
 def test_ignition_retard_scales_mean_by_efficiency_curve(params, data, retard_deg):
     """Retard r: cycle-mean combustion torque x eta(r) from the parameter curve (rel 1e-4)."""
     w = 4000 * RPM
-    r = math.radians(retard_deg)
+    r = retard_deg * DEG
     eff = float(params.engine.interventions.retard_efficiency(r))
     base = fixed_speed_cycle(params, w, EngineCommand(throttle=0.3), step_deg=0.25,
                              settle_cycles=1, data=data)
@@ -123,8 +123,8 @@ def test_ignition_retard_scales_mean_by_efficiency_curve(params, data, retard_de
                             settle_cycles=1, data=data)
     assert ret[E.EngineOut.m_comb].mean() == pytest.approx(base[E.EngineOut.m_comb].mean() * eff, rel=1e-4)
     # the pulse moves later by the retard
-    peak = math.degrees(ret[E.EngineOut.theta][np.argmax(ret.cylinders(E.EngineOut.cyl_comb)[:, 0])])
-    phi_max = math.degrees(params.engine.combustion.phi_max)
+    peak = (ret[E.EngineOut.theta][np.argmax(ret.cylinders(E.EngineOut.cyl_comb)[:, 0])]) / DEG
+    phi_max = params.engine.combustion.phi_max / DEG
     assert peak == pytest.approx(360 + phi_max + retard_deg, abs=0.26)
 
 

@@ -10,6 +10,7 @@ import pytest
 
 from plant.errors import ParameterError
 from plant.params import load_params, parse_params
+from plant.units import RPM
 
 DEFAULT = resources.files("plant.data").joinpath("sportscar.toml").read_text()
 
@@ -31,7 +32,7 @@ def test_default_file_loads_in_si_units():
     g = p.engine.geometry
     assert g.bore == pytest.approx(0.088)
     assert g.bank_angle == pytest.approx(math.pi / 2)
-    assert p.engine.interventions.rev_limit == pytest.approx(8000 * math.pi / 30)
+    assert p.engine.interventions.rev_limit == pytest.approx(8000 * RPM)
     assert p.emotor.max_power == pytest.approx(120e3)
     assert p.engine.delays.throttle_time_constant == pytest.approx(0.03)
     # displacement from bore x stroke: 2.99 L (MC20: 2992 cm^3)

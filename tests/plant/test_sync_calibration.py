@@ -13,7 +13,8 @@ import pytest
 from plant.clutch import ClutchParam
 from plant.errors import PlantError
 from plant.plant import Plant
-from plant.sync_calibration import (MU_RANGE, SyncCalibrationError, calibrate,
+from plant.errors import SyncCalibrationError
+from plant.sync_calibration import (MU_RANGE, calibrate,
                                     calibrate_shift, reference_sync_time,
                                     round_significant, simulate_reference_shift)
 from plant.transmission import TransParam
