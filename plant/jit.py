@@ -118,3 +118,13 @@ def flush_tiny(a: np.ndarray) -> None:
     for i in range(a.shape[0]):
         if abs(a[i]) < TINY:
             a[i] = 0.0
+
+
+@kernel
+def copy_row(src: np.ndarray, dst: np.ndarray) -> None:
+    """dst[:] = src for two 1-D arrays of one length, element by element (a slice
+    assignment would need numba's runtime for its overlap check)."""
+    if dst.shape[0] != src.shape[0]:
+        raise ValueError("row length does not match")
+    for i in range(src.shape[0]):
+        dst[i] = src[i]

@@ -21,7 +21,6 @@ Lifecycle after FMI: ``Plant(params)`` -> ``initialize(...)`` -> ``step(n)`` ...
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -36,11 +35,11 @@ from plant.engine import (EngineData, EngineIn, EngineOut, EngineParam, EngineSt
                           EngineTick, engine_advance, engine_initialize, engine_kinetic_energy,
                           engine_outputs, new_engine_state, pack_engine, step_factors)
 from plant.errors import ParameterError, PlantStateError
-from plant.jit import entry_point, flush_tiny, inlined_kernel, kernel
+from plant.jit import copy_row, entry_point, flush_tiny, inlined_kernel, kernel
 from plant.layout import N_RAILS, size_of
 from plant.ledger import ENERGY_SLOTS, Ledger
 from plant.params import PlantParams, load_params
-from plant.signals import Input, Output
+from plant.signals import Input, Output, sanitize_inputs
 from plant.transmission import (TransState, TransTick, TransmissionData, cone_forces,
                                 gearbox_step, hydraulics_step, pack_transmission, rails_step,
                                 tick_constants, transmission_initialize,
@@ -112,17 +111,6 @@ def new_scratch() -> PlantScratch:
 # ---------------------------------------------------------------------------
 # The tick
 # ---------------------------------------------------------------------------
-
-
-@kernel
-def _sanitize(u: np.ndarray, pd: PlantData) -> None:
-    """Clip inputs to their registry range; NaN/inf become the default."""
-    for i in range(u.shape[0]):
-        v = u[i]
-        if not math.isfinite(v):
-            u[i] = pd.u_default[i]
-        else:
-            u[i] = min(pd.u_hi[i], max(pd.u_lo[i], v))
 
 
 @kernel
@@ -231,22 +219,12 @@ def _flush_state(x: PlantState) -> None:
 def plant_tick(x: PlantState, u: np.ndarray, y: np.ndarray, sc: PlantScratch,
                pd: PlantData, n_sub: int, dt: float) -> None:
     """One tick: sanitize inputs, n_sub substeps of dt, write the outputs."""
-    _sanitize(u, pd)
+    sanitize_inputs(u, pd.u_lo, pd.u_hi, pd.u_default)
     _tick_constants(u, sc, pd, dt)
     for _ in range(n_sub):
         plant_substep(x, u, sc, pd, dt)
     _flush_state(x)
     _write_outputs(x, sc.engine_out, y)
-
-
-@kernel
-def _copy_row(src: np.ndarray, dst: np.ndarray) -> None:
-    """dst[:] = src for two 1-D arrays of one length, element by element (a slice
-    assignment would need numba's runtime for its overlap check)."""
-    if dst.shape[0] != src.shape[0]:
-        raise ValueError("row length does not match")
-    for i in range(src.shape[0]):
-        dst[i] = src[i]
 
 
 @kernel
@@ -258,7 +236,7 @@ def plant_run(x: PlantState, u: np.ndarray, y: np.ndarray, sc: PlantScratch,
     for k in range(n_ticks):
         plant_tick(x, u, y, sc, pd, n_sub, dt)
         if record:
-            _copy_row(y, trace[k])
+            copy_row(y, trace[k])
 
 
 @kernel
@@ -267,9 +245,9 @@ def plant_play(x: PlantState, u: np.ndarray, y: np.ndarray, sc: PlantScratch,
                trace: np.ndarray) -> None:
     """One tick per row of schedule (inputs), outputs of each tick into trace."""
     for k in range(schedule.shape[0]):
-        _copy_row(schedule[k], u)
+        copy_row(schedule[k], u)
         plant_tick(x, u, y, sc, pd, n_sub, dt)
-        _copy_row(y, trace[k])
+        copy_row(y, trace[k])
 
 
 # ---------------------------------------------------------------------------

@@ -7,7 +7,7 @@ as a member of the :data:`Input` and :data:`Output` layouts, so kernels write
 signals (the DBC does the scaling to rpm, %, mA on the bus).
 
 Inputs are clipped to their range and NaN is replaced by the signal's default
-before they reach the physics (the plant tick does it, from INPUT_LO/HI/DEFAULT).
+before they reach the physics (:func:`sanitize_inputs`, first thing in every tick).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from plant.jit import kernel
 from plant.layout import N_FACES_MAX, N_RAILS, state_layout
 from plant.units import DEG
 
@@ -129,3 +130,15 @@ def input_signal(name: str) -> Signal:
 
 def output_signal(name: str) -> Signal:
     return OUTPUTS[OUTPUT_INDEX[name]]
+
+
+@kernel
+def sanitize_inputs(u: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                    default: np.ndarray) -> None:
+    """Clip inputs to their registry range [lo, hi] in place; NaN/inf become default."""
+    for i in range(u.shape[0]):
+        v = u[i]
+        if not math.isfinite(v):
+            u[i] = default[i]
+        else:
+            u[i] = min(hi[i], max(lo[i], v))
