@@ -15,7 +15,7 @@ Every substep kernel is ``@kernel``: ``numba.njit`` with
 * ``_nrt=False``: compiled without numba's runtime. The kernels never allocate
   (scratch arrays come from the caller), so they need no reference counting; with
   it, every call that passes arrays or the packed parameter NamedTuples made an
-  atomic increment and decrement per array, which was about 35 % of a tick.
+  atomic increment and decrement per array, a large share of a tick.
   Kernels that allocate or copy slices (``np.zeros``, ``a[:] = b``) keep plain
   ``numba.njit(cache=True)``; calling a kernel from them is fine.
 
@@ -90,9 +90,10 @@ def entry_point(dispatcher, *args):
     """The compiled function of ``dispatcher`` for the types of ``args``, called without
     numba's per-call type dispatch.
 
-    Dispatch costs about 5 us per call when an argument is a NamedTuple of arrays (the
-    packed parameters): numba computes its type element by element each time, half the
-    cost of a whole 20-substep plant tick. The entry point skips that and does no type
+    When an argument is a NamedTuple of arrays (the packed parameters, the state),
+    numba computes its type element by element on every call, which costs as much as
+    a good part of a plant tick (benchmarks/bench_plant.py). The entry point skips
+    that and does no type
     check at all, so only call it with arguments of exactly the types given here (the
     Plant's own state arrays). With the JIT disabled this is the plain function.
     """
@@ -111,8 +112,8 @@ def flush_tiny(a: np.ndarray) -> None:
 
     Exponential decays towards 0 (a chamber venting to tank, a PT1 to a zero demand)
     end in subnormal floats, and every operation on one takes a microcode assist on
-    x86, ~100x the normal cost: a vented chamber sitting at 4e-310 Pa made the
-    hydraulics a fifth of a plant tick. Run once per tick, it keeps states out of
+    x86, about a hundred times the normal cost: a chamber venting towards 0 Pa made
+    the hydraulics a large part of the tick. Run once per tick, it keeps states out of
     that range; 1e-250 is physically zero for every quantity here.
     """
     for i in range(a.shape[0]):
