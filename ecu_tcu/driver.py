@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import math
 
+from ecu_tcu.strategies import DriveMode, ShiftRequest
+
 PADDLE_HOLD = 0.05     # s
 
 
@@ -34,6 +36,8 @@ class PaddleDriver:
                 or (not self.upshift and t >= self.t_down)):
             self.t_request = t
         held = self.t_request <= t < self.t_request + PADDLE_HOLD
-        req = (1 if self.upshift else 2) if held else 0
+        req = ShiftRequest.NONE
+        if held:
+            req = ShiftRequest.UP if self.upshift else ShiftRequest.DOWN
         return {"AcceleratorPedal": self.pedal, "BrakePedal": 0.0, "ShiftRequest": req,
-                "DriveMode": 1.0, "RoadGrade": 0.0}
+                "DriveMode": DriveMode.SPORT, "RoadGrade": 0.0}

@@ -1,8 +1,9 @@
-"""Shift strategies: the phase sequences of thesis chapter 6 (Figs. 36-39).
+"""Shift strategies (the phase sequences of thesis chapter 6, Figs. 36-39) and the
+enums the ECU and TCU share.
 
-A strategy is a list of phases; each phase computes the TCU's commands for one tick
-and says when it is done. The :class:`ecu_tcu.tcu.Tcu` runs them, supervises their
-time limits and aborts into the safe state on faults.
+A strategy is a sequence of phases; each phase computes the TCU's commands for one
+tick and says when it is done. The :class:`ecu_tcu.tcu.Tcu` runs them, supervises
+their time limits and aborts into the safe state on faults.
 
 * **conventional** (Fig. 36): clutch opens while the engine torque is cut (throttle,
   spark, negative e-motor torque); gear out once the clutch no longer carries
@@ -15,18 +16,100 @@ time limits and aborts into the safe state on faults.
   (1 = fully, smaller = partly; Fig. 39's comparison), then closes and torque returns.
 * **downshift** (basic): clutch open, throttle blip by a speed target above the
   new gear's speed, gear out, synchronize, clutch in.
+
+The integer enums are the value tables of ``dbc/powertrain.dbc`` (their values go
+on the bus and into traces; member names are the DBC's value names in upper snake
+case): :class:`Phase` (TCU_Valves.ShiftPhase), :class:`Intervention`
+(TCU_TorqueRequest.InterventionType), :class:`ShiftRequest` and :class:`DriveMode`
+(DRIVER_Inputs).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import IntEnum, StrEnum
 
-INTERVENTION_NONE, INTERVENTION_TORQUE, INTERVENTION_SPEED = 0, 1, 2
+from ecu_tcu.errors import CalibrationError
 
-# phase ids as they appear in traces and on the bus
-PHASES = {0: "drive", 1: "torque_down", 2: "gear_out", 3: "speed_match", 4: "sync",
-          5: "clutch_in", 9: "abort"}
-DRIVE, TORQUE_DOWN, GEAR_OUT, SPEED_MATCH, SYNC, CLUTCH_IN, ABORT = 0, 1, 2, 3, 4, 5, 9
+
+class Phase(IntEnum):
+    """TCU shift phase; the value is the bus id (TCU_Valves.ShiftPhase)."""
+
+    DRIVE = 0
+    TORQUE_DOWN = 1
+    GEAR_OUT = 2
+    SPEED_MATCH = 3
+    SYNC = 4
+    CLUTCH_IN = 5
+    ABORT = 9
+
+    @property
+    def label(self) -> str:
+        """Lower-case name, as in the shift history and the KPI keys (``torque_down``)."""
+        return self.name.lower()
+
+
+class Intervention(IntEnum):
+    """Torque intervention the TCU asks of the ECU (TCU_TorqueRequest.InterventionType)."""
+
+    NONE = 0
+    TORQUE_LIMIT = 1     # crank torque (engine + motor) at most TorqueLimit
+    SPEED_TARGET = 2     # engine speed to SpeedTarget
+
+
+class ShiftRequest(IntEnum):
+    """Paddle request of the driver (DRIVER_Inputs.ShiftRequest)."""
+
+    NONE = 0
+    UP = 1
+    DOWN = 2
+
+
+class DriveMode(IntEnum):
+    """Drive mode switch (DRIVER_Inputs.DriveMode)."""
+
+    COMFORT = 0
+    SPORT = 1
+
+
+class Strategy(StrEnum):
+    """Upshift strategy; the value is the CLI name (``--strategy``)."""
+
+    CONVENTIONAL = "conventional"
+    PARTIAL_CLUTCH = "partial-clutch"
+
+    @classmethod
+    def parse(cls, name: str) -> Strategy:
+        """The strategy called ``name``; :class:`CalibrationError` for an unknown one."""
+        try:
+            return cls(name)
+        except ValueError as err:
+            raise CalibrationError(f"unknown shift strategy {name!r} "
+                                   f"({', '.join(cls)})") from err
+
+
+def phase_names() -> dict[int, str]:
+    """Phase id -> label, the ``phase_names`` of a :class:`ecu_tcu.kpi.ShiftTrace`."""
+    return {int(p): p.label for p in Phase}
+
+
+@dataclass(frozen=True)
+class ShiftSchedule:
+    """Automatic shift map (a real TCU's calibration table, so in rpm at the crank).
+
+    Upshift above ``base + slope * pedal`` rpm per drive mode, at most ``max_upshift``;
+    downshift below ``downshift_rpm`` with the pedal above ``downshift_min_pedal``.
+    """
+
+    upshift_base_comfort_rpm: float = 2200.0
+    upshift_slope_comfort_rpm: float = 3800.0     # rpm per unit pedal
+    upshift_base_sport_rpm: float = 4000.0
+    upshift_slope_sport_rpm: float = 3600.0       # rpm per unit pedal
+    upshift_max_rpm: float = 7600.0               # below the rev limiter
+    downshift_rpm: float = 1300.0
+    downshift_min_pedal: float = 0.2              # 1: downshift only when asked for power
+    min_pedal: float = 0.05                       # 1: no automatic shift with the foot off
+    min_interval_s: float = 0.8                   # s: from the end of a shift to the next
 
 
 @dataclass
@@ -40,6 +123,11 @@ class ShiftCalibration:
     sync_speed_offset: float = 3.0       # rad/s: engine target above the new input speed
     match_band: float = 150.0            # rad/s at the input shaft: partial-clutch sync start
     clutch_opening: float = 1.0          # partial-clutch: fraction of travel opened at sync
+    open_lead: float = 2.5               # partial-clutch: the opening starts this many
+    open_span: float = 1.5               # match bands from sync and takes this many
+    reclose_rate: float = 4.0            # 1/s partial-clutch: quick re-close at clutch-in
+    speed_hold_slip: float = 3.0         # conventional clutch-in: speed target held while
+    #                                      the slip exceeds this many lock slips
     torque_up_time: float = 0.10         # torque limit ramp back to full
     clutch_match_slip: float = 200.0     # rad/s: conventional clutch-in waits at the bite
     clutch_match_wait: float = 0.06      # point until the slip is below this, at most this long
@@ -50,30 +138,34 @@ class ShiftCalibration:
     timeout_speed_match: float = 0.6
     timeout_sync: float = 0.6
     timeout_clutch_in: float = 0.8
+    schedule: ShiftSchedule = field(default_factory=ShiftSchedule)   # automatic shifts
+
+    def timeout(self, phase: Phase) -> float:
+        """Time limit of a shift phase, s (``timeout_<label>``)."""
+        return getattr(self, _TIMEOUT_FIELDS[phase])
 
 
-@dataclass
+SHIFT_PHASES = (Phase.TORQUE_DOWN, Phase.GEAR_OUT, Phase.SPEED_MATCH, Phase.SYNC,
+                Phase.CLUTCH_IN)
+_TIMEOUT_FIELDS = {p: f"timeout_{p.label}" for p in SHIFT_PHASES}
+
+
+@dataclass(slots=True)
 class ShiftContext:
-    """What a phase needs to know about the shift in progress."""
+    """What a phase needs to know about the shift in progress (times in s)."""
 
     gear_from: int
     gear_to: int
     t_start: float
-    t_phase: float = 0.0
-    phase: int = TORQUE_DOWN
-    torque_at_start: float = 0.0
-    notes: dict = field(default_factory=dict)
+    t_phase: float = 0.0                 # the current phase began
+    phase: Phase = Phase.TORQUE_DOWN
+    torque_at_start: float = 0.0         # N*m engine torque estimate at the request
+    t_clutch: float | None = None        # clutch-in: the speed-matching wait ended
 
 
-def sequence(strategy: str, upshift: bool) -> tuple[int, ...]:
-    """Phase order of a strategy."""
-    if not upshift:
-        return (TORQUE_DOWN, GEAR_OUT, SYNC, CLUTCH_IN)
-    if strategy == "conventional":
-        return (TORQUE_DOWN, GEAR_OUT, SYNC, CLUTCH_IN)
-    if strategy == "partial-clutch":
-        return (TORQUE_DOWN, GEAR_OUT, SPEED_MATCH, SYNC, CLUTCH_IN)
-    raise ValueError(f"unknown shift strategy {strategy!r} (conventional, partial-clutch)")
-
-
-STRATEGIES = ("conventional", "partial-clutch")
+def sequence(strategy: Strategy, upshift: bool) -> tuple[Phase, ...]:
+    """Phase order of a strategy; every downshift runs the basic sequence."""
+    if upshift and strategy is Strategy.PARTIAL_CLUTCH:
+        return (Phase.TORQUE_DOWN, Phase.GEAR_OUT, Phase.SPEED_MATCH, Phase.SYNC,
+                Phase.CLUTCH_IN)
+    return (Phase.TORQUE_DOWN, Phase.GEAR_OUT, Phase.SYNC, Phase.CLUTCH_IN)

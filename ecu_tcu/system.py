@@ -20,7 +20,7 @@ import numpy as np
 from ecu_tcu.driver import PaddleDriver
 from ecu_tcu.ecu import Ecu
 from ecu_tcu.nodes import DriverNode, EcuNode, TcuNode
-from ecu_tcu.strategies import PHASES, ShiftCalibration
+from ecu_tcu.strategies import ShiftCalibration
 from ecu_tcu.tcu import Tcu
 from hil.clock import VirtualClock
 from hil.e2e import load_e2e
@@ -147,4 +147,4 @@ def _cut_valve(node: TcuNode, params: PlantParams, gear: int) -> None:
     node.tcu.step = broken
 
 
-__all__ = ["run_shift", "SystemResult", "PHASES"]
+__all__ = ["run_shift", "SystemResult"]

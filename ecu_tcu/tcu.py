@@ -8,6 +8,9 @@ The phase logic of each strategy is described in :mod:`ecu_tcu.strategies`.
 Fault reactions: a plant fault bit, stale sensor frames or a phase that exceeds its
 time limit (e.g. a synchronisation that does not finish) abort the shift into the
 safe state (rails to neutral, clutch open, no intervention) and report why.
+
+Enums (:class:`~ecu_tcu.strategies.Phase`, :class:`~ecu_tcu.strategies.Intervention`,
+:class:`~ecu_tcu.strategies.ShiftRequest`) carry the DBC's value-table ids.
 """
 
 from __future__ import annotations
@@ -17,33 +20,33 @@ from dataclasses import dataclass, field
 
 from ecu_tcu.actuators import ClutchIn, RailPositioner
 from ecu_tcu.strategies import (
-    ABORT,
-    CLUTCH_IN,
-    DRIVE,
-    GEAR_OUT,
-    INTERVENTION_NONE,
-    INTERVENTION_SPEED,
-    INTERVENTION_TORQUE,
-    PHASES,
-    SPEED_MATCH,
-    SYNC,
-    TORQUE_DOWN,
+    DriveMode,
+    Intervention,
+    Phase,
     ShiftCalibration,
     ShiftContext,
+    ShiftRequest,
+    Strategy,
     sequence,
 )
 from plant.params import PlantParams, load_params
 from plant.units import RPM
 
 RAIL_NAMES = ("a", "b", "c", "d")
+NO_TORQUE_LIMIT = 1500.0        # N*m: top of TorqueLimit's DBC range, the limit "none"
+CLUTCH_CLOSED = 0.95            # clutch position above which clutch-in may end
+DOG_MARGIN = 0.5e-3             # m: sleeve this far past the dog position is in gear
+BITE_MARGIN = 0.02              # clutch-in starts this far (travel) above the bite point
 
 
 @dataclass
 class TcuInputs:
-    t: float = 0.0
-    shift_request: int = 0          # 0 none, 1 up, 2 down (paddles)
+    """What the TCU reads each period (SI)."""
+
+    t: float = 0.0                  # s
+    shift_request: int = ShiftRequest.NONE     # paddles
     pedal: float = 0.0
-    drive_mode: int = 0             # 0 comfort, 1 sport
+    drive_mode: int = DriveMode.COMFORT
     engine_speed: float = 0.0       # rad/s
     input_shaft_speed: float = 0.0
     output_shaft_speed: float = 0.0
@@ -57,28 +60,30 @@ class TcuInputs:
 
 @dataclass
 class TcuOutputs:
+    """Valve currents (A), clutch demand (0..1) and the ECU request (SI)."""
+
     line_valve: float = 1.0
     valves: list[float] = field(default_factory=lambda: [0.0] * 8)   # a-, a+, b-, b+, ...
     clutch_demand: float = 1.0
-    intervention: int = INTERVENTION_NONE
-    torque_limit: float = 1500.0
+    intervention: Intervention = Intervention.NONE
+    torque_limit: float = NO_TORQUE_LIMIT
     retard_request: float = 0.0
     cut_request: float = 0.0
     emotor_request: float = 0.0
     speed_target: float = 0.0
     air_path: int = 0          # 1: the ECU reduces through the throttle too
-    phase: int = DRIVE
+    phase: Phase = Phase.DRIVE
 
 
 class Tcu:
-    """The shift controller."""
+    """The shift controller. ``strategy``: a :class:`Strategy` or its name."""
 
-    def __init__(self, params: PlantParams | None = None, strategy: str = "conventional",
+    def __init__(self, params: PlantParams | None = None,
+                 strategy: Strategy | str = Strategy.CONVENTIONAL,
                  calibration: ShiftCalibration | None = None, dt: float = 1e-3,
                  auto_shift: bool = True) -> None:
         self.params = params or load_params()
-        sequence(strategy, True)            # validates the name
-        self.strategy = strategy
+        self.strategy = Strategy.parse(strategy)
         self.cal = calibration or ShiftCalibration()
         self.dt = dt
         self.auto_shift = auto_shift
@@ -90,22 +95,25 @@ class Tcu:
         self.x_dog = t.dog_position
         self.bite = float(self.params.clutch.clamp_force.x[1])
         self.positioners = [RailPositioner() for _ in RAIL_NAMES]
-        self.clutch_in = ClutchIn(bite=self.bite + 0.02)
+        self.clutch_in = ClutchIn(bite=self.bite + BITE_MARGIN)
         self.gear = 0
         self.shift: ShiftContext | None = None
         self.fault = ""
-        self.last_request = 0
+        self.last_request = ShiftRequest.NONE
         self.t_last_shift = -math.inf
         self.history: list[tuple[float, str]] = []
-        self._seq: tuple[int, ...] = ()
+        self._seq: tuple[Phase, ...] = ()
         self._clutch_cmd = 1.0
+        self._handlers = {Phase.TORQUE_DOWN: self._torque_down, Phase.GEAR_OUT: self._gear_out,
+                          Phase.SPEED_MATCH: self._speed_match, Phase.SYNC: self._sync,
+                          Phase.CLUTCH_IN: self._clutch_in}
 
     # --- public -----------------------------------------------------------------
     @property
-    def phase(self) -> int:
+    def phase(self) -> Phase:
         if self.fault:
-            return ABORT
-        return self.shift.phase if self.shift else DRIVE
+            return Phase.ABORT
+        return self.shift.phase if self.shift else Phase.DRIVE
 
     def start_shift(self, gear_to: int, t: float) -> bool:
         """Begin a shift from the current gear; False if not possible now."""
@@ -141,24 +149,30 @@ class Tcu:
     # --- scheduling ---------------------------------------------------------------
     def _schedule(self, inp: TcuInputs) -> None:
         req = inp.shift_request
-        if req != self.last_request and req in (1, 2):          # paddle edge
-            self.start_shift(self.gear + (1 if req == 1 else -1), inp.t)
+        if req != self.last_request and req in (ShiftRequest.UP, ShiftRequest.DOWN):  # edge
+            self.start_shift(self.gear + (1 if req == ShiftRequest.UP else -1), inp.t)
         self.last_request = req
         if self.shift is None and self.auto_shift and self.gear:
             self._auto(inp)
 
     def upshift_speed(self, pedal: float, mode: int) -> float:
         """Automatic upshift engine speed (rad/s) over pedal, per drive mode."""
-        rpm = 2200 + 3800 * pedal if mode == 0 else 4000 + 3600 * pedal
-        return min(rpm, 7600.0) * RPM
+        s = self.cal.schedule
+        if mode == DriveMode.COMFORT:
+            rpm = s.upshift_base_comfort_rpm + s.upshift_slope_comfort_rpm * pedal
+        else:
+            rpm = s.upshift_base_sport_rpm + s.upshift_slope_sport_rpm * pedal
+        return min(rpm, s.upshift_max_rpm) * RPM
 
     def _auto(self, inp: TcuInputs) -> None:
-        if inp.t - self.t_last_shift < 0.8 or inp.pedal < 0.05:
+        s = self.cal.schedule
+        if inp.t - self.t_last_shift < s.min_interval_s or inp.pedal < s.min_pedal:
             return
         if self.gear < len(self.ratios) and inp.engine_speed > self.upshift_speed(
                 inp.pedal, inp.drive_mode):
             self.start_shift(self.gear + 1, inp.t)
-        elif self.gear > 1 and inp.engine_speed < 1300 * RPM and inp.pedal > 0.2:
+        elif (self.gear > 1 and inp.engine_speed < s.downshift_rpm * RPM
+              and inp.pedal > s.downshift_min_pedal):
             self.start_shift(self.gear - 1, inp.t)
 
     # --- phases -------------------------------------------------------------------
@@ -168,18 +182,12 @@ class Tcu:
         if i + 1 < len(self._seq):
             s.phase = self._seq[i + 1]
             s.t_phase = inp.t
-            self.history.append((inp.t, PHASES[s.phase]))
+            self.history.append((inp.t, s.phase.label))
         else:
             self.history.append((inp.t, "done"))
             self.gear = s.gear_to
             self.t_last_shift = inp.t
             self.shift = None
-
-    def _timeout(self, phase: int) -> float:
-        c = self.cal
-        return {TORQUE_DOWN: c.timeout_torque_down, GEAR_OUT: c.timeout_gear_out,
-                SPEED_MATCH: c.timeout_speed_match, SYNC: c.timeout_sync,
-                CLUTCH_IN: c.timeout_clutch_in}[phase]
 
     def _check_faults(self, inp: TcuInputs) -> None:
         s = self.shift
@@ -187,9 +195,9 @@ class Tcu:
             self._abort(inp.t, f"plant fault bits {inp.plant_faults}")
         elif not inp.sensors_ok:
             self._abort(inp.t, "plant sensor frames timed out")
-        elif inp.t - s.t_phase > self._timeout(s.phase):
-            self._abort(inp.t, f"{PHASES[s.phase]} did not finish within "
-                        f"{self._timeout(s.phase) * 1e3:.0f} ms")
+        elif inp.t - s.t_phase > self.cal.timeout(s.phase):
+            self._abort(inp.t, f"{s.phase.label} did not finish within "
+                        f"{self.cal.timeout(s.phase) * 1e3:.0f} ms")
 
     def _abort(self, t: float, why: str) -> None:
         self.fault = why
@@ -198,20 +206,18 @@ class Tcu:
     def _run_phase(self, inp: TcuInputs, out: TcuOutputs) -> None:
         s = self.shift
         tau = inp.t - s.t_phase
-        handler = {TORQUE_DOWN: self._torque_down, GEAR_OUT: self._gear_out,
-                   SPEED_MATCH: self._speed_match, SYNC: self._sync,
-                   CLUTCH_IN: self._clutch_in}[s.phase]
-        done = handler(inp, out, tau)
+        done = self._handlers[s.phase](inp, out, tau)
         # conventional upshift: the torque cut goes through the throttle too (Fig. 36),
         # the partial-clutch one keeps it open for the boost (Fig. 38)
-        out.air_path = int(self.strategy == "conventional" and s.gear_to > s.gear_from
-                           and out.intervention != INTERVENTION_NONE)
+        out.air_path = int(self.strategy is Strategy.CONVENTIONAL and s.gear_to > s.gear_from
+                           and out.intervention != Intervention.NONE)
         if done:
             self._next_phase(inp)
         self._clutch_cmd = out.clutch_demand
 
     def _partial(self) -> bool:
-        return self.strategy == "partial-clutch" and self.shift.gear_to > self.shift.gear_from
+        return (self.strategy is Strategy.PARTIAL_CLUTCH
+                and self.shift.gear_to > self.shift.gear_from)
 
     def _sync_speed(self, inp: TcuInputs) -> float:
         """Input-shaft (and engine) speed of the new gear at the current output speed."""
@@ -222,7 +228,7 @@ class Tcu:
         if tau == 0.0:
             s.torque_at_start = max(inp.engine_torque_estimate, 0.0)
         f = min(1.0, tau / c.torque_down_time)
-        out.intervention = INTERVENTION_TORQUE
+        out.intervention = Intervention.TORQUE_LIMIT
         out.torque_limit = (1.0 - f) * s.torque_at_start
         self._hold_gear(inp, out, gear=s.gear_from)
         if self._partial():
@@ -233,7 +239,7 @@ class Tcu:
 
     def _gear_out(self, inp: TcuInputs, out: TcuOutputs, tau: float) -> bool:
         s, c = self.shift, self.cal
-        out.intervention = INTERVENTION_TORQUE
+        out.intervention = Intervention.TORQUE_LIMIT
         out.torque_limit = 0.0
         out.clutch_demand = 1.0 if self._partial() else 0.0
         if not self._partial():
@@ -245,28 +251,29 @@ class Tcu:
     def _speed_match(self, inp: TcuInputs, out: TcuOutputs, tau: float) -> bool:
         """Partial-clutch: clutch closed, engine and motor pull the input side down."""
         target = self._sync_speed(inp)
-        out.intervention = INTERVENTION_SPEED
+        out.intervention = Intervention.SPEED_TARGET
         out.speed_target = target
         remaining = abs(inp.input_shaft_speed - target)
-        band = self.cal.match_band
+        c = self.cal
+        band = c.match_band
         # open the clutch on the way in, so it is at its partial opening when the
         # synchronizer takes over (the actuator needs ~80 ms for its travel)
-        f = min(1.0, max(0.0, (2.5 * band - remaining) / (1.5 * band)))
-        out.clutch_demand = 1.0 - f * self.cal.clutch_opening
+        f = min(1.0, max(0.0, (c.open_lead * band - remaining) / (c.open_span * band)))
+        out.clutch_demand = 1.0 - f * c.clutch_opening
         return remaining < band
 
     def _sync(self, inp: TcuInputs, out: TcuOutputs, tau: float) -> bool:
         s, c = self.shift, self.cal
         g = s.gear_to - 1
         r = self.rail[g]
-        out.intervention = INTERVENTION_SPEED
+        out.intervention = Intervention.SPEED_TARGET
         out.speed_target = self._sync_speed(inp) + c.sync_speed_offset
         if self._partial():
             out.clutch_demand = 1.0 - c.clutch_opening
         else:
             out.clutch_demand = 0.0
         self._drive_rail(out, r, inp.forks[r], self.side[g] * self.x_end)
-        if self.side[g] * inp.forks[r] > self.x_dog + 0.5e-3:
+        if self.side[g] * inp.forks[r] > self.x_dog + DOG_MARGIN:
             self.clutch_in.start(out.clutch_demand)
             return True
         return False
@@ -279,22 +286,23 @@ class Tcu:
                 and tau < c.clutch_match_wait):
             # speed matching still under way: wait at the bite point, let the ECU pull
             out.clutch_demand = self.clutch_in.demand
-            out.intervention = INTERVENTION_SPEED
+            out.intervention = Intervention.SPEED_TARGET
             out.speed_target = inp.input_shaft_speed + c.sync_speed_offset
-            s.t_phase_clutch = inp.t
+            s.t_clutch = inp.t
             return False
         out.clutch_demand = self.clutch_in.step(slip, self.dt)
         if self._partial():
-            out.clutch_demand = min(1.0, out.clutch_demand + 4.0 * tau)  # quick re-close
-        tau = inp.t - getattr(s, "t_phase_clutch", s.t_phase)
+            out.clutch_demand = min(1.0, out.clutch_demand + c.reclose_rate * tau)
+        tau = inp.t - (s.t_phase if s.t_clutch is None else s.t_clutch)
         f = min(1.0, tau / c.torque_up_time)
-        if abs(slip) > 3 * self.clutch_in.lock_slip and f < 1.0 and not self._partial():
-            out.intervention = INTERVENTION_SPEED
+        if (abs(slip) > c.speed_hold_slip * self.clutch_in.lock_slip and f < 1.0
+                and not self._partial()):
+            out.intervention = Intervention.SPEED_TARGET
             out.speed_target = inp.input_shaft_speed + c.sync_speed_offset
         else:
-            out.intervention = INTERVENTION_TORQUE if f < 1.0 else INTERVENTION_NONE
-            out.torque_limit = 1500.0 * f if f < 1.0 else 1500.0
-        return out.clutch_demand >= 1.0 and inp.clutch_position > 0.95 and f >= 1.0
+            out.intervention = Intervention.TORQUE_LIMIT if f < 1.0 else Intervention.NONE
+            out.torque_limit = NO_TORQUE_LIMIT * f if f < 1.0 else NO_TORQUE_LIMIT
+        return out.clutch_demand >= 1.0 and inp.clutch_position > CLUTCH_CLOSED and f >= 1.0
 
     # --- actuators ------------------------------------------------------------------
     def _drive_rail(self, out: TcuOutputs, rail: int, x: float, target: float,
@@ -315,7 +323,7 @@ class Tcu:
     def _safe_state(self, inp: TcuInputs, out: TcuOutputs) -> None:
         """Abort: every rail to neutral, clutch open, no torque intervention."""
         out.clutch_demand = self._clutch_cmd = 0.0
-        out.intervention = INTERVENTION_NONE
+        out.intervention = Intervention.NONE
         for r in range(len(RAIL_NAMES)):
             if abs(inp.forks[r]) > self.cal.neutral_band:
                 self._drive_rail(out, r, inp.forks[r], 0.0)

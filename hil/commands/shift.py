@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ecu_tcu.kpi import ShiftTrace, shift_kpis
-from ecu_tcu.strategies import PHASES, STRATEGIES, ShiftCalibration
+from ecu_tcu.strategies import ShiftCalibration, Strategy, phase_names
 from ecu_tcu.system import SystemResult, run_shift
 from hil.bus import add_bus_kwargs_option, bus_config
 from plant import signals as S
@@ -48,7 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--from", dest="gear_from", type=int, default=1, help="gear before [1]")
     p.add_argument("--to", dest="gear_to", type=int, default=2, help="gear after [2]")
-    p.add_argument("--strategy", choices=STRATEGIES, default="conventional")
+    p.add_argument("--strategy", choices=list(Strategy), default="conventional")
     p.add_argument("--pedal", type=float, default=100.0, help="accelerator pedal, %% [100]")
     p.add_argument("--clutch-opening", type=float, default=None,
                    help="partial-clutch: %% of clutch travel opened at the sync [100]")
@@ -142,7 +142,7 @@ def kpis_of(res: SystemResult, gear_from: int, gear_to: int) -> dict:
         clutch_secondary_speed=res.out("clutch_secondary_speed"),
         sync_slip=res.out("sync_slip"), engaged_gear=res.out("engaged_gear"),
         energy_clutch=res.out("energy_clutch"), energy_sync=res.out("energy_sync"),
-        phase=res.phase, phase_names=PHASES, t_request=res.t_request)
+        phase=res.phase, phase_names=phase_names(), t_request=res.t_request)
     k = shift_kpis(tr, gear_from=gear_from, gear_to=gear_to)
     k["aborted"] = bool(res.fault)
     if res.fault:

@@ -6,7 +6,7 @@ import argparse
 import json
 
 from ecu_tcu.nodes import TcuNode
-from ecu_tcu.strategies import STRATEGIES
+from ecu_tcu.strategies import Strategy
 from ecu_tcu.tcu import Tcu
 from hil.commands.node_common import add_bus_options, run_node
 from plant.params import load_params
@@ -16,7 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("tcu", help="run the reference TCU as a CAN node",
                        description=__doc__)
     add_bus_options(p)
-    p.add_argument("--strategy", choices=STRATEGIES, default="conventional")
+    p.add_argument("--strategy", choices=list(Strategy), default="conventional")
     p.add_argument("--no-auto", action="store_true", help="paddle shifts only")
     p.add_argument("--clutch-opening", type=float, default=None,
                    help="partial-clutch: clutch opening at the synchronizer, %% [100]")
