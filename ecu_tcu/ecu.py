@@ -7,28 +7,30 @@ SI units throughout (rad/s, N*m, rad, fractions 0..1); rpm, %, deg exist only in
 CAN node that will wrap this class.
 
 Calibration: the ECU's engine model *is* the plant's, "calibrated on the same engine
-data": the indicated torque maps come from :func:`plant.engine.build_maps` (via
-:func:`plant.engine.pack_engine`) of the same :class:`~plant.params.PlantParams`,
-friction is the plant's eqs. 45-48 (:func:`plant.engine.friction_torque`), the air
-path observer uses the plant's throttle, filling and turbo time constants, the spark
-path the same retard-efficiency curve, the P1 motor the same envelope
-(:func:`plant.emotor.emotor_available`). A real ECU would carry test-bed maps; here
-the plant's parameter file stands in for them. The controller gains and thresholds
-are in :class:`EcuCalibration`.
+data": :class:`plant.model.EngineModel` and :class:`plant.model.MotorModel` of the same
+:class:`~plant.params.PlantParams` give the indicated torque maps, the friction law
+(eqs. 45-48), the throttle, filling and turbo time constants of the air-path
+observer, the retard-efficiency curve and the P1 motor envelope and response, each
+computed by the plant's own kernel. A real ECU would carry test-bed maps; here the
+plant's parameter file stands in for them. The controller gains and thresholds are
+in :class:`EcuCalibration`.
 
-Structure of one step (torque-based ECU)::
+Structure of one step (torque-based ECU), one method each::
 
-    sanitize inputs -> models advance with the command of the last period:
-        air path observer (throttle PT1, intake filling PT1, turbo PT1, the plant's
-        equations) -> charge torque C (indicated, optimal spark), delayed 180 deg
-        (the plant latches each cylinder's charge at BDC and fires at TDC)
-        firing model (one entry per 120 deg firing) -> torque estimate
-        P1 motor PT1 -> motor torque estimate
-    -> demands: pedal map, idle governor, TCU intervention
-    -> realisation: air path (throttle from the inverse map, wastegate),
-                    spark path (retard, integer ignition cut) from C,
-                    P1 motor (request, plus what combustion cannot deliver)
-    -> e-turbo rule, outputs clipped to the plant's input ranges
+    _sanitize          inputs finite and in range -> SanitizedInputs
+    _advance_models    with the command of the last period: air-path observer
+                       (throttle PT1, intake filling PT1, turbo PT1) -> charge torque
+                       C (indicated, optimal spark) delayed 180 deg (the plant latches
+                       each cylinder's charge at BDC and fires at TDC); firing model
+                       (one entry per 120 deg firing) -> torque estimate; P1 motor PT1
+    _envelope          what combustion (all cut .. C) and the motor can give now
+    driver_demand, _idle_governor, _traction    the demands
+    _torque_limit | _speed_control | _unrestricted    the intervention -> _Targets
+    _throttle_hold     the 50 % / 500 ms rule and the TCU's air-path flag
+    realisation        throttle_for_torque (inverse map), _spark (retard, integer
+                       cut) from C, _motor_demand (request plus what combustion
+                       cannot deliver), _eturbo_rule
+    _outputs           clipped to the plant's input ranges, the estimates
 
 The ECU assumes the engine is settled at power-up: on the first step the observer
 starts in the steady state of the first throttle command (``reset()`` repeats that).
@@ -138,11 +140,11 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from plant import engine as E
-from plant.emotor import emotor_available, emotor_step
+from ecu_tcu.errors import CalibrationError
+from ecu_tcu.strategies import DriveMode, Intervention
 from plant.errors import ParameterError
+from plant.model import EngineModel, MotorModel
 from plant.params import PlantParams, load_params
-from plant.tables import interp1_clamped, interp2_clamped
 from plant.units import RPM
 
 log = logging.getLogger(__name__)
@@ -239,22 +241,85 @@ def _clip(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else min(x, hi)
 
 
+def _non_finite(out: EcuOutputs) -> list[str]:
+    """Names of the non-finite fields of ``out``. Fast path: the fields are clipped to
+    bounded ranges (a NaN passes a clip), so their sum is finite exactly when every
+    field is."""
+    if math.isfinite(out.throttle + out.ignition_retard + out.ignition_cut
+                     + out.emotor_demand + out.eturbo_assist + out.wastegate
+                     + out.torque_estimate + out.emotor_torque_estimate
+                     + out.max_torque_available + out.intervention_active):
+        return []
+    return [n for n in OUTPUT_FIELDS if not math.isfinite(float(getattr(out, n)))]
+
+
+# enum members bound once: the step compares them many times per period
+_NO_IV = Intervention.NONE
+_TORQUE = Intervention.TORQUE_LIMIT
+_SPEED = Intervention.SPEED_TARGET
+_INTERVENTIONS = tuple(Intervention)       # indexed by the bus id 0, 1, 2
+_COMFORT, _SPORT = DriveMode.COMFORT, DriveMode.SPORT
+
+
+@dataclass(slots=True)
+class SanitizedInputs:
+    """:class:`EcuInputs` after sanitation (module docstring table): finite, in range,
+    bus ids as enums; requests not yet gated by the intervention type."""
+
+    pedal: float
+    mode: DriveMode
+    w: float                  # rad/s instantaneous engine speed
+    w_avg: float              # rad/s 720 deg average
+    iv: Intervention
+    limit: float              # N*m torque limit (last valid; inf before the first)
+    retard_req: float         # rad
+    cut_req: float            # whole cylinders per n_cyl firings
+    em_req: float             # -1..1 of the motor envelope
+    target: float             # rad/s speed target (last valid, else w_avg)
+    air: bool                 # TCU asks for the air path too
+    w_wheel: float            # rad/s faster driven wheel, NaN: traction control off
+    v: float                  # m/s vehicle speed, NaN: traction control off
+
+
+@dataclass(slots=True)
+class _Envelope:
+    """What the actuators can give this period, N*m effective at the crank."""
+
+    floor: float              # combustion with every cylinder cut: -M_r0
+    ceiling: float            # combustion of the present charge at optimal spark
+    generate: float           # motor generating envelope (magnitude)
+    motor: float              # motor motoring envelope
+
+
+@dataclass(slots=True)
+class _Targets:
+    """The torque targets of one period (N*m effective) and how the motor may help."""
+
+    total: float              # engine + motor at the crank
+    combustion: float         # what the spark path realises
+    air: float                # what the air path (throttle) prepares
+    fill_lo: float            # motor fills total - combustion within [fill_lo, fill_hi]
+    fill_hi: float
+    reduced: float            # reduced target judged by the throttle hold rule
+    active: bool              # an intervention binds
+    wastegate: float = 0.0
+
+
 class Ecu:
     """Reference ECU. ``Ecu(params, dt)``, then :meth:`step` once per ``dt``."""
 
     def __init__(self, params: PlantParams | None = None, dt: float = 1e-3,
                  calibration: EcuCalibration | None = None) -> None:
         if not (math.isfinite(dt) and 1e-5 <= dt <= 0.1):
-            raise ValueError(f"Ecu: dt = {dt!r} s out of range [1e-5, 0.1]")
+            raise CalibrationError(f"Ecu: dt = {dt!r} s out of range [1e-5, 0.1]")
         self.params = params if params is not None else load_params()
         self.cal = calibration or EcuCalibration()
         self.dt = float(dt)
-        data = E.pack_engine(self.params)
-        self._p, self._pe, tb = data.p, data.pe, data.tables
-        self._tb = tb
-        self._n_cyl = int(self._p[E.P_NCYL])
-        self._map_sum = np.ascontiguousarray(tb.map_na + tb.map_tc)
-        self._map_na = np.ascontiguousarray(tb.map_na)
+        self.engine = eng = EngineModel(self.params)
+        self.motor = MotorModel(self.params)
+        self._n_cyl = eng.cylinders
+        self._map_sum = np.ascontiguousarray(eng.na_map + eng.turbo_map)
+        self._map_na = np.ascontiguousarray(eng.na_map)
         if np.any(np.diff(self._map_sum, axis=1) < 0.0) or \
                 np.any(np.diff(self._map_na, axis=1) < 0.0):
             # the loader forbids it already; the inverse map relies on it
@@ -262,17 +327,18 @@ class Ecu:
                                  "the torque map falls with rising throttle: the ECU "
                                  "cannot invert it")
         self._fl_omega, self._fl = math.nan, math.nan    # full_load's last answer
-        self._ret_x = [float(v) for v in tb.retard_x]
-        self._ret_y = [float(v) for v in tb.retard_y]
+        self._ret_x = [float(v) for v in eng.retard_axis]
+        self._ret_y = [float(v) for v in eng.retard_efficiency_curve]
         self.retard_max = self._ret_x[-1]
         self.eff_min = self._ret_y[-1]
         # inertia the speed controllers act on: crank + reflected rotor + clutch primary
-        self.inertia = float(self._p[E.P_J]) + self.params.clutch.primary_inertia
-        self.rev_limit = float(self._p[E.P_WREV])
+        self.inertia = eng.inertia + self.params.clutch.primary_inertia
+        self.rev_limit = eng.rev_limit
         self.wheel_radius = self.params.vehicle.wheel_radius
         c = self.cal
         self.idle_kp = 2.0 * c.idle_damping * c.idle_bandwidth * self.inertia
         self.idle_ki = c.idle_bandwidth ** 2 * self.inertia
+        self._idle_d_lag = 1.0 - math.exp(-self.dt / c.idle_d_filter)   # PT1 factor
         self.speed_kp = self.inertia / c.speed_time_constant
         self.speed_ki = self.speed_kp * c.speed_integral_rate
         self.reset()
@@ -309,16 +375,17 @@ class Ecu:
 
     # ------------------------------------------------------- model functions
     def friction_zero_load(self, omega: float) -> float:
-        """Friction at zero load, N*m: M_r,ref s_n w / w_rated (eq. 48, speed part)."""
-        p = self._p
-        return p[E.P_FRREF] * p[E.P_FRSHARE] * omega / p[E.P_WRATED]
+        """Friction at zero load, N*m: M_r,ref s_n w / w_rated (eq. 48, speed part;
+        the plant's friction_torque for M_i <= M_r0)."""
+        m = self.engine
+        return m.friction_reference * m.friction_speed_share * omega / m.rated_speed
 
     def full_load(self, omega: float) -> float:
         """Effective full-load torque at omega, N*m (a step asks ~6 times at one speed:
         the last answer is kept)."""
         if omega != self._fl_omega:
             self._fl_omega = omega
-            self._fl = interp1_clamped(self._tb.map_w, self._tb.fl_eff, omega)
+            self._fl = self.engine.full_load(omega)
         return self._fl
 
     def indicated_for_effective(self, t_eff: float, omega: float) -> float:
@@ -332,18 +399,18 @@ class Ecu:
         fl = self.full_load(omega)
         if t_eff <= 0.0 or fl <= 0.0:
             return m_r0 + t_eff
-        k = self._p[E.P_FRREF] * (1.0 - self._p[E.P_FRSHARE]) / fl
+        m = self.engine
+        k = m.friction_reference * (1.0 - m.friction_speed_share) / fl
         return m_r0 + (1.0 + k) * t_eff
 
     def effective_for_indicated(self, t_ind: float, omega: float) -> float:
-        """Effective torque M_i - M_r(M_i, w), N*m (plant.engine.friction_torque)."""
-        return t_ind - E.friction_torque(t_ind, omega, self.full_load(omega), self._p)
+        """Effective torque M_i - M_r(M_i, w), N*m (the plant's friction)."""
+        return t_ind - self.engine.friction(t_ind, omega, self.full_load(omega))
 
     def map_torque(self, omega: float, throttle: float) -> float:
         """Steady-state indicated torque (NA + turbo, wastegate shut), N*m."""
-        tb = self._tb
-        return (interp2_clamped(tb.map_w, tb.map_th, tb.map_na, omega, throttle)
-                + interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, omega, throttle))
+        m = self.engine
+        return m.na_torque(omega, throttle) + m.turbo_torque(omega, throttle)
 
     def throttle_for_indicated(self, t_ind: float, omega: float,
                                wastegate_open: bool = False) -> float:
@@ -354,8 +421,7 @@ class Ecu:
         column is the exact inverse. Clamped to 0..1. With the wastegate open the
         turbo share is gone and the NA map alone is inverted.
         """
-        tb = self._tb
-        w = tb.map_w
+        w = self.engine.speed_axis
         z = self._map_na if wastegate_open else self._map_sum
         i = int(np.searchsorted(w, omega, side="right")) - 1
         if i < 0:
@@ -370,7 +436,7 @@ class Ecu:
             return 1.0
         if t_ind <= col[0] + tol:
             return 0.0
-        return float(np.interp(t_ind, col, tb.map_th))
+        return float(np.interp(t_ind, col, self.engine.throttle_axis))
 
     def throttle_for_torque(self, t_eff: float, omega: float,
                             wastegate_open: bool = False) -> float:
@@ -379,7 +445,8 @@ class Ecu:
                                            wastegate_open)
 
     def retard_efficiency(self, retard: float) -> float:
-        return interp1_clamped(self._tb.retard_x, self._tb.retard_y, retard)
+        """Torque efficiency of an ignition retard (rad), 1 (the plant's curve)."""
+        return self.engine.retard_efficiency(retard)
 
     def retard_for_efficiency(self, eff: float) -> float:
         """Smallest retard whose torque efficiency is <= eff (curve inverse), rad."""
@@ -414,15 +481,17 @@ class Ecu:
     def driver_demand(self, pedal: float, drive_mode: int, omega: float) -> float:
         """Pedal map: effective crank torque the driver asks for, N*m."""
         c = self.cal
-        x = c.pedal_exponent_sport if drive_mode == 1 else c.pedal_exponent_comfort
+        x = c.pedal_exponent_sport if drive_mode == _SPORT else c.pedal_exponent_comfort
         t0 = -self.friction_zero_load(omega)
         return t0 + (pedal ** x) * (self.full_load(omega) - t0)
 
     def motor_available(self, omega: float, generating: bool) -> float:
-        return emotor_available(max(omega, 0.0), self._pe, generating)
+        """P1 motor torque magnitude available at crank speed omega, N*m."""
+        return self.motor.available(max(omega, 0.0), generating)
 
     # ------------------------------------------------------------ sanitation
-    def _sanitize(self, inp: EcuInputs) -> dict[str, float]:
+    def _sanitize(self, inp: EcuInputs) -> SanitizedInputs:
+        """Every input finite and in range (module docstring table)."""
         w = _finite(inp.engine_speed, math.nan)
         wa = _finite(inp.engine_speed_avg, math.nan)
         if math.isnan(w):
@@ -445,45 +514,44 @@ class Ecu:
             tgt = wa
         tgt = _clip(tgt, 0.0, self.rev_limit)
         self._target_last = tgt
-        return {
-            "pedal": _clip(_finite(inp.pedal, 0.0), 0.0, 1.0),
-            "mode": 1 if mode == 1.0 else 0,
-            "w": w, "w_avg": wa,
-            "iv": int(iv) if iv in (0.0, 1.0, 2.0) else 0,
-            "limit": lim,
-            "retard_req": _clip(_finite(inp.retard_request, 0.0), 0.0, self.retard_max),
-            "cut_req": float(round(_clip(_finite(inp.cut_request, 0.0), 0.0, self._n_cyl))),
-            "em_req": _clip(_finite(inp.emotor_request, 0.0), -1.0, 1.0),
-            "target": tgt,
-            "air": 1 if _finite(inp.air_path, 0.0) == 1.0 else 0,
-            "w_wheel": _finite(inp.wheel_speed, math.nan),
-            "v": _finite(inp.vehicle_speed, math.nan),
-        }
+        return SanitizedInputs(
+            _clip(_finite(inp.pedal, 0.0), 0.0, 1.0),
+            _SPORT if mode == 1.0 else _COMFORT,
+            w, wa,
+            _INTERVENTIONS[int(iv)] if iv in (0.0, 1.0, 2.0) else _NO_IV,
+            lim,
+            _clip(_finite(inp.retard_request, 0.0), 0.0, self.retard_max),
+            float(round(_clip(_finite(inp.cut_request, 0.0), 0.0, self._n_cyl))),
+            _clip(_finite(inp.emotor_request, 0.0), -1.0, 1.0),
+            tgt,
+            _finite(inp.air_path, 0.0) == 1.0,
+            _finite(inp.wheel_speed, math.nan),
+            _finite(inp.vehicle_speed, math.nan))
 
     # ------------------------------------------------------------ the models
     def _observer_init(self, throttle: float, omega_avg: float) -> None:
         """Steady state at the first command: the engine is assumed settled at power-up."""
-        tb = self._tb
+        m = self.engine
         self._thr = throttle
-        self._m_na = interp2_clamped(tb.map_w, tb.map_th, tb.map_na, omega_avg, throttle)
-        self._m_tc = interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, omega_avg, throttle)
+        self._m_na = m.na_torque(omega_avg, throttle)
+        self._m_tc = m.turbo_torque(omega_avg, throttle)
         self._charge_hist = [self._m_na + self._m_tc] * CHARGE_RING
 
     def _observer_step(self, omega_avg: float) -> None:
         """Advance the air path by dt with the last command (the plant's equations)."""
-        p, tb, dt, cmd = self._p, self._tb, self.dt, self._cmd
-        self._thr = E.pt1(self._thr, cmd.throttle, p[E.P_TAUTH], dt)
-        m_na_map = interp2_clamped(tb.map_w, tb.map_th, tb.map_na, omega_avg, self._thr)
-        m_tc_map = interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, omega_avg, self._thr)
-        fl_na = interp1_clamped(tb.map_w, tb.fl_na_ind, omega_avg)
+        m, dt, cmd = self.engine, self.dt, self._cmd
+        self._thr = m.pt1(self._thr, cmd.throttle, m.throttle_time_constant, dt)
+        m_na_map = m.na_torque(omega_avg, self._thr)
+        m_tc_map = m.turbo_torque(omega_avg, self._thr)
+        fl_na = m.na_full_load(omega_avg)
         load_na = _clip(self._m_na / fl_na, 0.0, 1.0) if fl_na > 0.0 else 0.0
-        self._m_na = E.pt1(self._m_na, m_na_map,
-                           E.filling_time_constant(omega_avg, load_na, p), dt)
+        self._m_na = m.pt1(self._m_na, m_na_map, m.filling_time_constant(omega_avg, load_na),
+                           dt)
         target = m_tc_map * (1.0 - cmd.wastegate)
-        tau = E.turbo_time_constant(omega_avg, load_na, cmd.wastegate, cmd.eturbo_assist, p)
+        tau = m.turbo_time_constant(omega_avg, load_na, cmd.wastegate, cmd.eturbo_assist)
         if target < self._m_tc:
-            tau = min(tau, p[E.P_TAUTCWG])   # diverter valve, as in the plant
-        self._m_tc = E.pt1(self._m_tc, target, tau, dt)
+            tau = min(tau, m.diverter_time_constant)   # diverter valve, as in the plant
+        self._m_tc = m.pt1(self._m_tc, target, tau, dt)
         self._charge_k = (self._charge_k + 1) % CHARGE_RING
         self._charge_hist[self._charge_k] = self._m_na + self._m_tc
 
@@ -495,23 +563,22 @@ class Ecu:
 
     def _firing_step(self, omega: float, omega_avg: float, charge: float) -> None:
         """Firings during the last period with the last command (retard, cut)."""
-        n = self._n_cyl
-        p, cmd = self._p, self._cmd
+        n, m, cmd = self._n_cyl, self.engine, self._cmd
         self._fire_angle += omega * self.dt
         interval = 4.0 * math.pi / n
         eff = self.retard_efficiency(cmd.ignition_retard)
         while self._fire_angle >= interval:
             self._fire_angle -= interval
-            if omega > p[E.P_WREV]:
+            if omega > m.rev_limit:
                 self._rev_cut = True
-            elif omega < p[E.P_WREV] - p[E.P_WREVHYST]:
+            elif omega < m.rev_limit - m.rev_limit_hysteresis:
                 self._rev_cut = False
             self._cut_acc += cmd.ignition_cut / n
             skip = False
             if self._cut_acc >= 1.0 - 1e-9:
                 self._cut_acc -= 1.0
                 skip = True
-            fired = not (skip or self._rev_cut or omega_avg < p[E.P_WFIRE])
+            fired = not (skip or self._rev_cut or omega_avg < m.min_firing_speed)
             self._fire_k = (self._fire_k + 1) % n
             self._fire[self._fire_k] = charge * eff if fired else 0.0
 
@@ -526,7 +593,164 @@ class Ecu:
             s += self._w_ring[(self._w_k - j) % SPEED_RING]
         return s / n
 
-    def _traction(self, x: dict[str, float], t_unl: float, iv: int) -> float:
+    def _advance_models(self, x: SanitizedInputs, t_drv: float) -> tuple[float, float]:
+        """Models by one period with the last command: (charge the next firings burn,
+        firing-synchronous speed). The first step starts them settled at t_drv."""
+        w, wa = x.w, x.w_avg
+        if not self._started:
+            self._observer_init(self.throttle_for_torque(t_drv, wa), wa)
+            self._w_ring = [w] * SPEED_RING
+        else:
+            self._observer_step(wa)
+        charge = self._charge_at_bdc(wa)
+        w_f = self._speed_filtered(w)
+        if self._started:
+            self._firing_step(w, wa, charge)
+            self._m_em = self.motor.step(self._m_em, self._cmd.emotor_demand, w, self.dt)
+        return charge, w_f
+
+    def _envelope(self, x: SanitizedInputs, charge: float) -> _Envelope:
+        """Combustion from all cut (drag) to the present charge at optimal spark, and
+        the motor's envelope at this speed."""
+        wa = x.w_avg
+        return _Envelope(-self.friction_zero_load(wa), self.effective_for_indicated(charge, wa),
+                         self.motor_available(x.w, True), self.motor_available(x.w, False))
+
+    # ------------------------------------------------------------- demands
+    def _idle_governor(self, w_f: float, iv: Intervention, t_drv: float,
+                       env: _Envelope) -> tuple[float, bool, bool]:
+        """Minimum-speed governor, PID on the filtered speed: (its demand, active,
+        governing = active and above the driver's demand)."""
+        c, dt = self.cal, self.dt
+        e_idle = c.idle_speed - w_f
+        idle_on = iv != _SPEED and w_f < c.idle_speed + c.idle_band
+        if math.isnan(self._w_f_prev):
+            self._w_f_prev = w_f
+        dw = (w_f - self._w_f_prev) / dt
+        self._w_f_prev = w_f
+        self._idle_d += (dw - self._idle_d) * self._idle_d_lag
+        t_idle = self.idle_kp * e_idle + self._idle_i - c.idle_kd * self._idle_d
+        governs = idle_on and t_idle >= t_drv
+        if governs:
+            # conditional integration: not while combustion plus motor are exhausted
+            lo_sat = t_idle <= env.floor - env.generate and e_idle < 0.0
+            hi_sat = t_idle >= env.ceiling + env.motor and e_idle > 0.0
+            if not (lo_sat or hi_sat):
+                self._idle_i = _clip(self._idle_i + self.idle_ki * e_idle * dt, *c.idle_i_range)
+        return t_idle, idle_on, governs
+
+    def _torque_limit(self, mode: DriveMode, t_unl: float, limit: float,
+                      t_req: float) -> _Targets:
+        """Intervention 1 (or traction control): the crank total at most the limit; the
+        motor absorbs what combustion cannot take away, and fills turbo lag (sport)
+        only while the limit does not bind; the air path keeps the driver's demand."""
+        t_tot = min(t_unl, limit)
+        active = limit < t_unl
+        fill_hi = math.inf if (mode == _SPORT and self.cal.sport_fill and not active) else 0.0
+        self._speed_i = 0.0
+        return _Targets(t_tot, t_tot - max(t_req, 0.0), t_unl, -math.inf, fill_hi, t_tot,
+                        active)
+
+    def _speed_control(self, x: SanitizedInputs, w_f: float, t_drv: float, t_req: float,
+                       env: _Envelope) -> _Targets:
+        """Intervention 2: PI on the filtered speed; the P part to the motor (within its
+        envelope), the integral and the excess to combustion; anti-windup by band and
+        by saturation of combustion plus motor."""
+        c = self.cal
+        e = x.target - w_f
+        t_p = self.speed_kp * e
+        t_tot = self._speed_i + t_p
+        share = _clip(t_p, -env.generate - t_req, env.motor - t_req)
+        t_comb = t_tot - share - t_req
+        sat = (t_tot <= env.floor - env.generate and e < 0.0) or \
+              (t_tot >= env.ceiling + env.motor and e > 0.0)
+        if abs(e) < c.speed_i_band and not sat:
+            self._speed_i = _clip(self._speed_i + self.speed_ki * e * self.dt,
+                                  -c.speed_i_range, c.speed_i_range)
+        return _Targets(t_tot, t_comb, max(t_drv, t_comb), -math.inf, math.inf, t_comb, True)
+
+    def _unrestricted(self, mode: DriveMode, t_drv: float, t_unl: float,
+                      governs: bool) -> _Targets:
+        """No intervention. Governing: the integrator (load estimate) goes to throttle
+        and spark, the P and D parts to the motor (the spark path's firing delay in a
+        fast loop would make it ring). Otherwise the motor only fills turbo lag (sport)."""
+        c = self.cal
+        t_comb = max(t_drv, self._idle_i) if governs else t_unl
+        t_air = t_unl + (c.idle_reserve if governs else 0.0)
+        if governs:
+            fill_lo, fill_hi = -math.inf, math.inf
+        else:
+            fill_lo, fill_hi = 0.0, (math.inf if (mode == _SPORT and c.sport_fill) else 0.0)
+        self._speed_i = 0.0
+        return _Targets(t_unl, t_comb, t_air, fill_lo, fill_hi, math.inf, False)
+
+    def _throttle_hold(self, d: _Targets, x: SanitizedInputs, mode_iv: Intervention,
+                       t_unl: float) -> None:
+        """A deep reduction held for longer than hold_time closes the throttle and opens
+        the wastegate; the TCU's air-path flag closes it at once (wastegate shut)."""
+        c = self.cal
+        if mode_iv != _NO_IV and t_unl > c.hold_min_torque and d.reduced < c.hold_ratio * t_unl:
+            self._hold_timer += self.dt
+        else:
+            self._hold_timer = 0.0
+        if self._hold_timer > c.hold_time:
+            d.air = max(d.combustion, 0.0) + c.idle_reserve
+            d.wastegate = 1.0
+        elif x.iv != _NO_IV and x.air:
+            d.air = min(d.air, max(d.combustion, 0.0) + c.idle_reserve)
+
+    # -------------------------------------------------------- realisation
+    def _spark(self, x: SanitizedInputs, t_comb: float, t_drv: float, env: _Envelope,
+               charge: float) -> tuple[float, int]:
+        """Retard and integer cut that turn the charge into the combustion target, at
+        least the TCU's requests; at full pedal without a reduction the spark never
+        caps the charge."""
+        n, iv = self._n_cyl, x.iv
+        if iv != _SPEED and x.pedal >= FULL_PEDAL and t_comb >= t_drv:
+            retard, cut = 0.0, 0
+            t_ind = math.inf
+        else:
+            t_ind = self.indicated_for_effective(max(t_comb, env.floor), x.w_avg)
+            retard, cut = self.spark_for_torque(t_ind, charge)
+        cut_req = x.cut_req if iv else 0.0
+        if cut_req > cut:
+            cut = int(cut_req)
+            if cut < n and charge > 1e-6 and math.isfinite(t_ind):
+                e_need = max(t_ind, 0.0) / charge / (1.0 - cut / n)
+                retard = self.retard_for_efficiency(min(e_need, 1.0))
+        return max(retard, x.retard_req if iv else 0.0), cut
+
+    def _motor_demand(self, iv: Intervention, d: _Targets, t_req: float,
+                      env: _Envelope) -> tuple[float, float]:
+        """(motor demand -1..1, combustion level): the request plus what combustion
+        cannot deliver, its target clipped to what the present charge allows."""
+        level = _clip(d.combustion, env.floor, env.ceiling)
+        if iv == _SPEED:
+            t_motor = d.total - level
+        else:
+            t_motor = t_req + _clip(d.total - max(t_req, 0.0) - level, d.fill_lo, d.fill_hi)
+        gen_max, mot_max = env.generate, env.motor
+        t_motor = _clip(t_motor, -gen_max, mot_max)
+        if t_motor >= 0.0:
+            em = t_motor / mot_max if mot_max > 0.0 else 0.0
+        else:
+            em = t_motor / gen_max if gen_max > 0.0 else 0.0
+        return em, level
+
+    def _eturbo_rule(self, pedal: float, omega_avg: float, throttle: float,
+                     wastegate: float) -> None:
+        """E-turbo on while the pedal is high and the turbo lags its target (hysteresis)."""
+        c = self.cal
+        tc_target = self.engine.turbo_torque(omega_avg, throttle) * (1.0 - wastegate)
+        if pedal >= c.eturbo_pedal and tc_target > 1.0:
+            if self._m_tc < c.eturbo_on * tc_target:
+                self._eturbo = True
+            elif self._m_tc > c.eturbo_off * tc_target:
+                self._eturbo = False
+        else:
+            self._eturbo = False
+
+    def _traction(self, x: SanitizedInputs, t_unl: float, iv: Intervention) -> float:
         """Traction control: crank torque cap (N*m; inf while the wheels grip).
 
         Slip of the faster driven wheel ``(omega_w r - v) / max(|v|, v_min)``; above
@@ -539,8 +763,8 @@ class Ecu:
         matching (clutch open or slipping) and without wheel-speed frames.
         """
         c = self.cal
-        v, w = x["v"], x["w_wheel"]
-        if not c.tc_enabled or iv == 2 or math.isnan(v) or math.isnan(w):
+        v, w = x.v, x.w_wheel
+        if not c.tc_enabled or iv == _SPEED or math.isnan(v) or math.isnan(w):
             self._tc_red = 0.0
             return math.inf
         slip = (w * self.wheel_radius - v) / max(abs(v), c.tc_v_min)
@@ -558,185 +782,69 @@ class Ecu:
         x = self._sanitize(inp)
         try:
             out = self._step(x)
-            bad = [n for n in OUTPUT_FIELDS if not math.isfinite(float(getattr(out, n)))]
+            bad = _non_finite(out)
             problem = f"non-finite {', '.join(bad)}" if bad else ""
         except (ValueError, ZeroDivisionError, OverflowError) as err:
             problem = str(err)
         if problem:
             log.error("ECU step failed (%s); reset, safe outputs", problem)
             self.reset()
-            out = EcuOutputs(max_torque_available=self.full_load(x["w_avg"]))
+            out = EcuOutputs(max_torque_available=self.full_load(x.w_avg))
         self._cmd = out
         return out
 
-    def _step(self, x: dict[str, float]) -> EcuOutputs:
-        c, dt, n = self.cal, self.dt, self._n_cyl
-        w, wa, pedal, mode, iv = x["w"], x["w_avg"], x["pedal"], x["mode"], x["iv"]
-        t_drv = self.driver_demand(pedal, mode, wa)
-        if not self._started:
-            self._observer_init(self.throttle_for_torque(t_drv, wa), wa)
-            self._w_ring = [w] * SPEED_RING
-        else:
-            self._observer_step(wa)
-        charge = self._charge_at_bdc(wa)
-        w_f = self._speed_filtered(w)
-        if self._started:
-            self._firing_step(w, wa, charge)
-            self._m_em = emotor_step(self._m_em, self._cmd.emotor_demand, w, self._pe, dt)
-        m_r0 = self.friction_zero_load(wa)
-        fl_eff = self.full_load(wa)
-        gen_max = self.motor_available(w, True)
-        mot_max = self.motor_available(w, False)
-        # combustion limits now: all cut (drag) .. the present charge at optimal spark
-        comb_floor = -m_r0
-        comb_ceiling = self.effective_for_indicated(charge, wa)
-
-        # --- idle governor (minimum-speed governor, PID on the filtered speed)
-        e_idle = c.idle_speed - w_f
-        idle_on = iv != 2 and w_f < c.idle_speed + c.idle_band
-        if math.isnan(self._w_f_prev):
-            self._w_f_prev = w_f
-        dw = (w_f - self._w_f_prev) / dt
-        self._w_f_prev = w_f
-        self._idle_d += (dw - self._idle_d) * (1.0 - math.exp(-dt / c.idle_d_filter))
-        t_idle = self.idle_kp * e_idle + self._idle_i - c.idle_kd * self._idle_d
-        governs = idle_on and t_idle >= t_drv
-        if governs:
-            lo_sat = t_idle <= comb_floor - gen_max and e_idle < 0.0
-            hi_sat = t_idle >= comb_ceiling + mot_max and e_idle > 0.0
-            if not (lo_sat or hi_sat):
-                self._idle_i = _clip(self._idle_i + self.idle_ki * e_idle * dt, *c.idle_i_range)
+    def _step(self, x: SanitizedInputs) -> EcuOutputs:
+        """Models, demands, intervention, realisation (module docstring)."""
+        iv, wa = x.iv, x.w_avg
+        t_drv = self.driver_demand(x.pedal, x.mode, wa)
+        charge, w_f = self._advance_models(x, t_drv)
+        env = self._envelope(x, charge)
+        t_idle, idle_on, governs = self._idle_governor(w_f, iv, t_drv, env)
         t_unl = max(t_drv, t_idle) if idle_on else t_drv
-
-        # --- requests (only with an intervention)
-        em_req = x["em_req"] if iv else 0.0
-        t_req = em_req * (mot_max if em_req >= 0.0 else gen_max)
-        retard_req = x["retard_req"] if iv else 0.0
-        cut_req = x["cut_req"] if iv else 0.0
-
-        # --- traction control caps the torque like a TCU limit (outside speed matching)
-        limit = x["limit"] if iv == 1 else math.inf      # inf: none received yet
+        em_req = x.em_req if iv else 0.0        # requests only with an intervention
+        t_req = em_req * (env.motor if em_req >= 0.0 else env.generate)
+        # traction control caps the torque like a TCU limit (outside speed matching)
         t_tc = self._traction(x, t_unl, iv)
-        mode_iv = 1 if (iv == 1 or t_tc < t_unl) and iv != 2 else iv
-        limit = min(limit, t_tc)
-
-        # --- mode: total target, combustion target, air-path target, motor policy
-        active = False
-        wastegate = 0.0
-        if mode_iv == 1:
-            t_tot = min(t_unl, limit)
-            active = limit < t_unl
-            t_comb = t_tot - max(t_req, 0.0)
-            t_air = t_unl
-            # absorb what combustion cannot take away; fill turbo lag only when the
-            # limit does not bind (sport mode)
-            fill_lo = -math.inf
-            fill_hi = math.inf if (mode == 1 and c.sport_fill and not active) else 0.0
-            t_reduced = t_tot
-            self._speed_i = 0.0
-        elif iv == 2:
-            active = True
-            e = x["target"] - w_f
-            t_p = self.speed_kp * e
-            t_tot = self._speed_i + t_p
-            lo, hi = -gen_max - t_req, mot_max - t_req
-            share = _clip(t_p, lo, hi)
-            t_comb = t_tot - share - t_req
-            sat = (t_tot <= comb_floor - gen_max and e < 0.0) or \
-                  (t_tot >= comb_ceiling + mot_max and e > 0.0)
-            if abs(e) < c.speed_i_band and not sat:
-                self._speed_i = _clip(self._speed_i + self.speed_ki * e * dt,
-                                      -c.speed_i_range, c.speed_i_range)
-            t_air = max(t_drv, t_comb)
-            fill_lo, fill_hi = -math.inf, math.inf
-            t_reduced = t_comb
+        mode_iv = _TORQUE if (iv == _TORQUE or t_tc < t_unl) and iv != _SPEED else iv
+        if mode_iv == _TORQUE:
+            limit = min(x.limit if iv == _TORQUE else math.inf, t_tc)   # inf: none yet
+            d = self._torque_limit(x.mode, t_unl, limit, t_req)
+        elif iv == _SPEED:
+            d = self._speed_control(x, w_f, t_drv, t_req, env)
         else:
-            t_tot = t_unl
-            # governing: the integrator (load estimate) goes to throttle and spark, the
-            # P and D parts to the motor (the spark path's firing delay in a fast loop
-            # would make it ring)
-            t_comb = max(t_drv, self._idle_i) if governs else t_unl
-            t_air = t_unl + (c.idle_reserve if governs else 0.0)
-            if governs:
-                fill_lo, fill_hi = -math.inf, math.inf
-            else:
-                fill_lo, fill_hi = 0.0, (math.inf if (mode == 1 and c.sport_fill) else 0.0)
-            t_reduced = math.inf
-            self._speed_i = 0.0
-
-        # --- throttle hold rule: a deep reduction held for long closes the throttle
-        if mode_iv in (1, 2) and t_unl > c.hold_min_torque and t_reduced < c.hold_ratio * t_unl:
-            self._hold_timer += dt
-        else:
-            self._hold_timer = 0.0
-        if self._hold_timer > c.hold_time:
-            t_air = max(t_comb, 0.0) + c.idle_reserve
-            wastegate = 1.0
-        elif iv in (1, 2) and x["air"]:
-            # the TCU asks for the air path (conventional upshift): the throttle
-            # follows the reduced torque at once and the boost goes with it
-            t_air = min(t_air, max(t_comb, 0.0) + c.idle_reserve)
-
-        # --- air path
-        throttle = self.throttle_for_torque(t_air, wa, wastegate > 0.5)
-        # --- spark path: from the charge the next firings burn
-        if iv != 2 and pedal >= FULL_PEDAL and t_comb >= t_drv:
-            retard, cut = 0.0, 0    # full load asked: the spark never caps the charge
-            t_ind = math.inf
-        else:
-            t_ind = self.indicated_for_effective(max(t_comb, comb_floor), wa)
-            retard, cut = self.spark_for_torque(t_ind, charge)
-        if cut_req > cut:
-            cut = int(cut_req)
-            if cut < n and charge > 1e-6 and math.isfinite(t_ind):
-                e_need = max(t_ind, 0.0) / charge / (1.0 - cut / n)
-                retard = self.retard_for_efficiency(min(e_need, 1.0))
-        retard = max(retard, retard_req)
-        # --- P1 motor: request plus what combustion cannot deliver (its target clipped
-        # to what the present charge allows, from all cut to optimal spark)
-        level = _clip(t_comb, comb_floor, comb_ceiling)
-        if iv == 2:
-            t_motor = t_tot - level
-        else:
-            t_motor = t_req + _clip(t_tot - max(t_req, 0.0) - level, fill_lo, fill_hi)
-        t_motor = _clip(t_motor, -gen_max, mot_max)
-        if t_motor >= 0.0:
-            em = t_motor / mot_max if mot_max > 0.0 else 0.0
-        else:
-            em = t_motor / gen_max if gen_max > 0.0 else 0.0
-        # --- e-turbo: pedal high and the turbo lagging its target
-        tb = self._tb
-        tc_target = interp2_clamped(tb.map_w, tb.map_th, tb.map_tc, wa, throttle) \
-            * (1.0 - wastegate)
-        if pedal >= c.eturbo_pedal and tc_target > 1.0:
-            if self._m_tc < c.eturbo_on * tc_target:
-                self._eturbo = True
-            elif self._m_tc > c.eturbo_off * tc_target:
-                self._eturbo = False
-        else:
-            self._eturbo = False
-
+            d = self._unrestricted(x.mode, t_drv, t_unl, governs)
+        self._throttle_hold(d, x, mode_iv, t_unl)
+        throttle = self.throttle_for_torque(d.air, wa, d.wastegate > 0.5)
+        retard, cut = self._spark(x, d.combustion, t_drv, env, charge)
+        em, level = self._motor_demand(iv, d, t_req, env)
+        self._eturbo_rule(x.pedal, wa, throttle, d.wastegate)
         if not self._started:
             self._fire = [charge * self.retard_efficiency(retard) if k >= cut else 0.0
-                          for k in range(n)]
+                          for k in range(self._n_cyl)]
             self._started = True
-        t_est = self.effective_for_indicated(sum(self._fire) / n, wa)
         self.diagnostics = {
             "driver_demand": t_drv, "idle_demand": t_idle if idle_on else math.nan,
-            "total_demand": t_tot, "combustion_target": t_comb, "air_target": t_air,
+            "total_demand": d.total, "combustion_target": d.combustion, "air_target": d.air,
             "charge": charge, "combustion_level": level, "speed_filtered": w_f,
             "idle_integrator": self._idle_i, "speed_integrator": self._speed_i,
             "hold_timer": self._hold_timer, "traction_reduction": self._tc_red,
         }
+        return self._outputs(x, d, throttle, retard, cut, em, env)
+
+    def _outputs(self, x: SanitizedInputs, d: _Targets, throttle: float, retard: float,
+                 cut: int, em: float, env: _Envelope) -> EcuOutputs:
+        """Commands clipped to the plant's input ranges, estimates to the DBC's."""
+        n, wa = self._n_cyl, x.w_avg
+        t_est = self.effective_for_indicated(sum(self._fire) / n, wa)
         return EcuOutputs(
             throttle=_clip(throttle, 0.0, 1.0),
             ignition_retard=_clip(retard, 0.0, self.retard_max),
             ignition_cut=float(_clip(cut, 0, n)),
             emotor_demand=_clip(em, -1.0, 1.0),
             eturbo_assist=1.0 if self._eturbo else 0.0,
-            wastegate=wastegate,
+            wastegate=d.wastegate,
             torque_estimate=_clip(t_est, *TORQUE_RANGE),
             emotor_torque_estimate=_clip(self._m_em, -500.0, 500.0),
-            max_torque_available=_clip(fl_eff + mot_max, *TORQUE_RANGE),
-            intervention_active=active,
+            max_torque_available=_clip(self.full_load(wa) + env.motor, *TORQUE_RANGE),
+            intervention_active=d.active,
         )

@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 from ecu_tcu.ecu import Ecu, EcuInputs, EcuOutputs
+from ecu_tcu.errors import CalibrationError
+from ecu_tcu.strategies import DriveMode, Intervention
 from plant import signals as S
 from plant.plant import OperatingPoint, Plant
-
-RPM = math.pi / 30.0
+from plant.units import DEG, KMH, RPM
 
 closed_loop = pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1",
                                  reason="closed-loop plant test: runs once, in the JIT pass")
@@ -91,7 +92,35 @@ def test_spark_path_realises_the_torque(ecu_model):
     w = 5000 * RPM
     t_ind = e.indicated_for_effective(200.0, w)
     retard, cut = e.spark_for_torque(t_ind, e.map_torque(w, 1.0))
-    assert (math.degrees(retard), cut) == (pytest.approx(44.4, abs=0.1), 0)
+    assert (retard / DEG, cut) == (pytest.approx(44.4, abs=0.1), 0)
+
+
+@pytest.mark.parametrize("rpm", [0, 650, 3000, 7400])
+def test_friction_and_motor_are_the_plant_kernels(ecu_model, rpm):
+    """The ECU's zero-load friction is the plant's friction law at M_i = 0 and its
+    motor envelope the plant's, exactly (no tolerance): the model predicts the physics."""
+    e, w = ecu_model, rpm * RPM
+    assert e.friction_zero_load(w) == e.engine.friction(0.0, w, e.full_load(w))
+    for generating in (True, False):
+        assert e.motor_available(w, generating) == e.motor.available(w, generating)
+    assert e.motor_available(-5.0, False) == e.motor.available(0.0, False)
+
+
+def test_sanitized_inputs_decode_the_bus_ids(params):
+    """Intervention ids 0, 1, 2 become the enum members, anything else (3, 1.5, NaN)
+    none; drive mode 1 is sport, anything else comfort; the air-path flag is True only
+    for exactly 1; a dt outside [1e-5, 0.1] s is a CalibrationError."""
+    ecu = Ecu(params)
+    for raw, want in ((0, Intervention.NONE), (1, Intervention.TORQUE_LIMIT),
+                      (2.0, Intervention.SPEED_TARGET), (3, Intervention.NONE),
+                      (1.5, Intervention.NONE), (math.nan, Intervention.NONE)):
+        assert ecu._sanitize(steady(300.0, intervention=raw)).iv is want
+    assert ecu._sanitize(steady(300.0, drive_mode=1)).mode is DriveMode.SPORT
+    assert ecu._sanitize(steady(300.0, drive_mode=2)).mode is DriveMode.COMFORT
+    assert ecu._sanitize(steady(300.0, air_path=1)).air is True
+    assert ecu._sanitize(steady(300.0, air_path=0.5)).air is False
+    with pytest.raises(CalibrationError, match=r"Ecu: dt = 1 s out of range \[1e-5, 0.1\]"):
+        Ecu(params, dt=1)
 
 
 # ---------------------------------------------------------------------------
@@ -114,7 +143,7 @@ def test_torque_limit_holds_throttle_then_closes_it_and_dumps_boost(params):
     assert log[50].throttle == 1.0 and log[50].ignition_retard == 0.0
     assert not log[50].intervention_active
     assert log[150].intervention_active
-    assert math.degrees(log[150].ignition_retard) == pytest.approx(44.4, abs=0.2)
+    assert log[150].ignition_retard / DEG == pytest.approx(44.4, abs=0.2)
     assert log[150].torque_estimate == pytest.approx(200.0, abs=2.0)
     assert log[595].throttle == 1.0 and log[595].wastegate == 0.0        # held 495 ms
     assert log[610].wastegate == 1.0
@@ -169,16 +198,16 @@ def test_requests_only_count_with_an_intervention(params):
     type 1 with a limit that does not bind: at least the requested retard and cut,
     the motor request passed through (-1.0)."""
     w = 3000 * RPM
-    req = {"retard_request": math.radians(20.0), "cut_request": 2.0, "emotor_request": -1.0,
+    req = {"retard_request": 20.0 * DEG, "cut_request": 2.0, "emotor_request": -1.0,
            "torque_limit": 1500.0}
     ecu = Ecu(params)
     for _ in range(100):
         out = ecu.step(steady(w, pedal=0.3, intervention=0, **req))
-    assert math.degrees(out.ignition_retard) < 0.01
+    assert out.ignition_retard / DEG < 0.01
     assert (out.ignition_cut, out.emotor_demand) == (0.0, 0.0)
     for _ in range(20):
         out = ecu.step(steady(w, pedal=0.3, intervention=1, **req))
-    assert math.degrees(out.ignition_retard) >= 20.0 - 1e-9
+    assert out.ignition_retard / DEG >= 20.0 - 1e-9
     assert out.ignition_cut == 2.0
     assert out.emotor_demand == pytest.approx(-1.0)
     assert not out.intervention_active           # 1500 N*m does not bind
@@ -332,7 +361,7 @@ def test_pedal_part_load_torque_and_full_load_throttle(plant, params, mode):
     estimate agrees with the plant within 2 % (measured 0.001 %); then pedal 1.0
     gives throttle 1.0 within 100 ms (measured: the first step)."""
     ecu = Ecu(params)
-    v = 60.0 / 3.6
+    v = 60.0 * KMH
     d = params.driveline
     w0 = v / params.vehicle.wheel_radius * d.final_drive_ratio * d.gear_ratios[2]
     plant.initialize(OperatingPoint(gear=3, vehicle_speed=v, throttle=ecu.throttle_for_torque(
@@ -447,7 +476,7 @@ def test_traction_control_holds_the_slip_target_in_first_gear(plant, params, tc)
 
     ecu = Ecu(params, calibration=replace(EcuCalibration(), tc_enabled=tc))
     r_w = params.vehicle.wheel_radius
-    plant.initialize(OperatingPoint(gear=1, vehicle_speed=60 / 3.6, throttle=1.0))
+    plant.initialize(OperatingPoint(gear=1, vehicle_speed=60 * KMH, throttle=1.0))
     slip, held = [], {}
     for k in range(600):
         y = plant.y
