@@ -15,7 +15,9 @@ computed for this shift (no acceleration hole, new gear never engaged, clutch
 never locks ...) is NaN and ``k["warnings"]`` (always present, a list of
 strings) says why; a bad shift never raises. Inconsistent *input* (arrays of
 different lengths, sample spacing other than 1 ms, a request time outside the
-trace, impossible gears) raises :class:`ValueError` naming the culprit.
+trace, impossible gears) raises :class:`~ecu_tcu.errors.TraceError` (a ValueError)
+naming the culprit; out-of-range :class:`KpiParams` raise
+:class:`~ecu_tcu.errors.CalibrationError`.
 
 KPI definitions (times in the result are relative to ``t_request``)
 -----------------------------------------------------------------------
@@ -145,7 +147,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ecu_tcu.errors import CalibrationError, TraceError
+
 FS_HZ = 1000.0                   # the plant's tick rate; traces must be sampled at it
+_DT = 1.0 / FS_HZ                # s, sample spacing
 _SQRT1_2 = 1.0 / math.sqrt(2.0)
 
 # ISO 2631-1:1997 Annex A, Table A.2, weighting Wd
@@ -187,7 +192,7 @@ class ShiftTrace:
     ``t_request`` the time (same clock as ``t``) at which the shift was requested.
 
     The arrays are converted to float64 (``engaged_gear`` and ``phase`` to
-    integers) and checked on construction: :class:`ValueError` names the array
+    integers) and checked on construction: :class:`TraceError` names the array
     whose length differs from ``t``'s, or the spacing of ``t`` that is not 1 ms.
     """
 
@@ -210,19 +215,19 @@ class ShiftTrace:
         for name in _ARRAYS:
             a = np.asarray(getattr(self, name), dtype=float)
             if a.ndim != 1:
-                raise ValueError(f"ShiftTrace.{name} must be one-dimensional, got shape {a.shape}")
+                raise TraceError(f"ShiftTrace.{name} must be one-dimensional, got shape {a.shape}")
             if name == "engaged_gear":
                 if not np.all(np.isfinite(a)) or np.any(np.abs(a - np.rint(a)) > 1e-6):
-                    raise ValueError("ShiftTrace.engaged_gear must hold whole gear numbers")
+                    raise TraceError("ShiftTrace.engaged_gear must hold whole gear numbers")
                 a = np.rint(a).astype(np.int64)
             object.__setattr__(self, name, a)
         if self.phase is not None:
             p = np.asarray(self.phase)
             if p.ndim != 1:
-                raise ValueError(f"ShiftTrace.phase must be one-dimensional, got shape {p.shape}")
+                raise TraceError(f"ShiftTrace.phase must be one-dimensional, got shape {p.shape}")
             pf = p.astype(float)
             if not np.all(np.isfinite(pf)) or np.any(pf != np.rint(pf)):
-                raise ValueError("ShiftTrace.phase must hold integer phase ids")
+                raise TraceError("ShiftTrace.phase must hold integer phase ids")
             object.__setattr__(self, "phase", np.rint(pf).astype(np.int64))
         if self.phase_names is not None:
             object.__setattr__(self, "phase_names",
@@ -238,7 +243,7 @@ class ShiftTrace:
         ``vehicle_accel``, ...; see :data:`PLANT_OUTPUT_NAMES`)."""
         missing = [p for p in PLANT_OUTPUT_NAMES.values() if p not in outputs]
         if missing:
-            raise ValueError(f"plant outputs missing: {', '.join(missing)}")
+            raise TraceError(f"plant outputs missing: {', '.join(missing)}")
         return cls(**{f: outputs[p] for f, p in PLANT_OUTPUT_NAMES.items()},
                    phase=phase, phase_names=phase_names, t_request=t_request)
 
@@ -246,22 +251,22 @@ class ShiftTrace:
 def _check_trace(tr: ShiftTrace, dt_tolerance_s: float = 1e-6) -> None:
     n = tr.t.size
     if n < 2:
-        raise ValueError(f"ShiftTrace.t needs at least 2 samples, got {n}")
+        raise TraceError(f"ShiftTrace.t needs at least 2 samples, got {n}")
     arrays = list(_ARRAYS) + (["phase"] if tr.phase is not None else [])
     for name in arrays:
         m = getattr(tr, name).size
         if m != n:
-            raise ValueError(f"ShiftTrace.{name} has {m} samples but t has {n}")
+            raise TraceError(f"ShiftTrace.{name} has {m} samples but t has {n}")
     if not np.all(np.isfinite(tr.t)):
-        raise ValueError("ShiftTrace.t contains non-finite sample times")
+        raise TraceError("ShiftTrace.t contains non-finite sample times")
     d = np.diff(tr.t)
     bad = np.nonzero(np.abs(d - 1.0 / FS_HZ) > dt_tolerance_s)[0]
     if bad.size:
         i = int(bad[0])
-        raise ValueError(f"ShiftTrace.t must be sampled at 1 kHz (1 ms spacing): spacing "
+        raise TraceError(f"ShiftTrace.t must be sampled at 1 kHz (1 ms spacing): spacing "
                          f"{d[i]:.9g} s between samples {i} and {i + 1}")
     if not math.isfinite(tr.t_request):
-        raise ValueError("ShiftTrace.t_request must be finite")
+        raise TraceError("ShiftTrace.t_request must be finite")
 
 
 @dataclass(frozen=True)
@@ -285,20 +290,22 @@ class KpiParams:
 
     def __post_init__(self) -> None:
         if not 0.0 < self.accel_cutoff_hz < FS_HZ / 2:
-            raise ValueError(f"KpiParams.accel_cutoff_hz must be in (0, {FS_HZ / 2}) Hz")
+            raise CalibrationError(f"KpiParams.accel_cutoff_hz must be in (0, {FS_HZ / 2}) Hz")
         for name in ("hole_drop", "hole_recovery"):
             if not 0.0 < getattr(self, name) < 1.0:
-                raise ValueError(f"KpiParams.{name} must be in (0, 1)")
+                raise CalibrationError(f"KpiParams.{name} must be in (0, 1)")
         w0, w1 = self.new_level_window_s
         if not 0.0 <= w0 < w1:
-            raise ValueError("KpiParams.new_level_window_s must be (start, end) with 0 <= start < end")
-        for name in ("ref_window_s", "clutch_lock_hold_s", "torque_peak_window_s", "dt_tolerance_s"):
+            raise CalibrationError("KpiParams.new_level_window_s must be (start, end) with "
+                                   "0 <= start < end")
+        for name in ("ref_window_s", "clutch_lock_hold_s", "torque_peak_window_s",
+                     "dt_tolerance_s"):
             if not getattr(self, name) > 0.0:
-                raise ValueError(f"KpiParams.{name} must be positive")
+                raise CalibrationError(f"KpiParams.{name} must be positive")
         for name in ("min_level_ms2", "recovery_search_lead_s", "window_before_s",
                      "window_after_s", "clutch_lock_slip_rads", "sync_lookback_s"):
             if not getattr(self, name) >= 0.0:
-                raise ValueError(f"KpiParams.{name} must not be negative")
+                raise CalibrationError(f"KpiParams.{name} must not be negative")
 
 
 # ---------------------------------------------------------------------------
@@ -312,7 +319,8 @@ def _bilinear_section(b_s: tuple[float, float, float], a_s: tuple[float, float, 
     bilinear transform s = K (1 - z^-1) / (1 + z^-1), K prewarped so that the
     digital response equals the analog one at ``f_warp``."""
     if not 0.0 < f_warp < fs / 2:
-        raise ValueError(f"corner frequency {f_warp} Hz must lie below the Nyquist frequency {fs / 2} Hz")
+        raise CalibrationError(f"corner frequency {f_warp} Hz must lie below the Nyquist "
+                               f"frequency {fs / 2} Hz")
     w = 2.0 * math.pi * f_warp
     k = w / math.tan(w / (2.0 * fs))
     b2, b1, b0 = b_s
@@ -465,7 +473,8 @@ def _crossing_time(t: np.ndarray, y: np.ndarray, k: int, thr: float) -> float:
     return float(t[k - 1] + (thr - y0) / (y1 - y0) * (t[k] - t[k - 1]))
 
 
-def _window_mean(x: np.ndarray, t: np.ndarray, t0: float, t1: float, eps: float) -> tuple[float, int]:
+def _window_mean(x: np.ndarray, t: np.ndarray, t0: float, t1: float,
+                 eps: float) -> tuple[float, int]:
     """Mean of x over t0 <= t < t1 and the number of samples used."""
     m = (t >= t0 - eps) & (t < t1 - eps)
     cnt = int(np.count_nonzero(m))
@@ -477,6 +486,19 @@ def _phase_key(name: str) -> str:
     return f"phase_{s or 'unnamed'}_s"
 
 
+@dataclass(frozen=True, slots=True)
+class _Eval:
+    """One evaluation: the trace, the definitions' parameters, the request sample
+    and the warnings collected so far (in the order the KPIs are computed)."""
+
+    tr: ShiftTrace
+    p: KpiParams
+    t_req: float
+    i_req: int              # first sample at or after t_request
+    eps: float              # s, tolerance of sample-time comparisons
+    warn: list[str]
+
+
 def shift_kpis(tr: ShiftTrace, *, gear_from: int, gear_to: int,
                params: KpiParams = KpiParams()) -> dict[str, float | list[str]]:
     """Shift KPIs of one trace; definitions in the module docstring.
@@ -484,230 +506,290 @@ def shift_kpis(tr: ShiftTrace, *, gear_from: int, gear_to: int,
     Returns a dict of floats keyed by :data:`KPI_KEYS` (plus ``phase_<name>_s``
     when the trace has phases) and ``"warnings"``, a list of strings explaining
     every NaN and every approximation. Never raises for a bad shift; raises
-    :class:`ValueError` for inconsistent input.
+    :class:`TraceError` (a ValueError) for inconsistent input.
     """
-    p = params
+    ev = _evaluation(tr, gear_from, gear_to, params)
+    t, t_req = tr.t, ev.t_req
+    out: dict[str, float | list[str]] = {k: math.nan for k in KPI_KEYS}
+    af = lowpass_zero_phase(tr.accel, params.accel_cutoff_hz, FS_HZ)
+    k_eng = _engagement(ev, gear_from, gear_to)
+    if k_eng is not None:
+        out["t_engage_s"] = float(t[k_eng] - t_req)
+    a_ref, t_ref = _pre_shift_levels(ev)
+    a_new, t_new = _post_shift_levels(ev, k_eng)
+    out.update(a_ref_ms2=a_ref, driveshaft_torque_ref_Nm=t_ref, a_new_ms2=a_new,
+               driveshaft_torque_new_Nm=t_new)
+    ts, k_s, sgn = _hole_start(ev, af, a_ref)
+    te = math.nan
+    if k_s is not None and k_eng is not None and math.isfinite(a_new):
+        te = _hole_end(ev, sgn * af, sgn, k_s, ts, k_eng, a_new)
+    out.update(t_hole_start_s=ts - t_req, t_hole_end_s=te - t_req, shift_time_s=te - ts)
+    i0, i1, k_end = _analysis_window(ev, ts, te)
+    if i0 is not None and i1 is not None and i1 >= i0:
+        out.update(_comfort(ev, af, i0, i1))
+    if math.isfinite(ts) and math.isfinite(te):
+        out["torque_interruption_Nms"] = _torque_interruption(ev, ts, te, t_ref, t_new)
+    if k_eng is not None:
+        out["slip_at_engagement_rads"] = _sync_slip_at_engagement(ev, k_eng)
+        out.update(_clutch_lock(ev, k_eng, k_end))
+        out.update(_torque_peak(ev, k_eng, t_new))
+    out["energy_clutch_J"] = float(tr.energy_clutch[k_end] - tr.energy_clutch[ev.i_req])
+    out["energy_sync_J"] = float(tr.energy_sync[k_end] - tr.energy_sync[ev.i_req])
+    if tr.phase is not None:
+        out.update(_phase_durations(ev, k_end))
+    out["warnings"] = ev.warn
+    return out
+
+
+def _evaluation(tr: ShiftTrace, gear_from: int, gear_to: int, p: KpiParams) -> _Eval:
+    """Check the input (TraceError naming the culprit), find the request sample and
+    warn about non-finite samples."""
     _check_trace(tr, p.dt_tolerance_s)
     if not (isinstance(gear_to, (int, np.integer)) and 1 <= gear_to <= 7):
-        raise ValueError(f"gear_to must be a gear 1..7, got {gear_to!r}")
+        raise TraceError(f"gear_to must be a gear 1..7, got {gear_to!r}")
     if not (isinstance(gear_from, (int, np.integer)) and 0 <= gear_from <= 7):
-        raise ValueError(f"gear_from must be a gear 0..7, got {gear_from!r}")
+        raise TraceError(f"gear_from must be a gear 0..7, got {gear_from!r}")
     if gear_from == gear_to:
-        raise ValueError(f"gear_from and gear_to are both {gear_to}")
+        raise TraceError(f"gear_from and gear_to are both {gear_to}")
     t = tr.t
-    n = t.size
-    dt = 1.0 / FS_HZ
-    eps = 1e-3 * dt
+    eps = 1e-3 * _DT
     t_req = tr.t_request
     if not t[0] - eps <= t_req <= t[-1] + eps:
-        raise ValueError(f"ShiftTrace.t_request = {t_req} s lies outside the trace "
+        raise TraceError(f"ShiftTrace.t_request = {t_req} s lies outside the trace "
                          f"[{t[0]}, {t[-1]}] s")
-
-    out: dict[str, float | list[str]] = {k: math.nan for k in KPI_KEYS}
-    warn: list[str] = []
-    i_req = min(int(np.searchsorted(t, t_req - eps, side="left")), n - 1)
-
+    i_req = min(int(np.searchsorted(t, t_req - eps, side="left")), t.size - 1)
+    ev = _Eval(tr, p, t_req, i_req, eps, [])
     for name in _ARRAYS:
         if name != "engaged_gear" and not np.all(np.isfinite(getattr(tr, name))):
-            warn.append(f"{name} contains non-finite samples; KPIs depending on it may be NaN")
+            ev.warn.append(f"{name} contains non-finite samples; KPIs depending on it may "
+                           f"be NaN")
+    return ev
 
-    # --- filtered acceleration, jerk, weighted acceleration (whole trace) ---
-    af = lowpass_zero_phase(tr.accel, p.accel_cutoff_hz, FS_HZ)
-    jk = np.gradient(af, dt)
-    aw = wd_weight(tr.accel, FS_HZ)
 
-    # --- engagement of the new gear ---
-    g = tr.engaged_gear
+def _engagement(ev: _Eval, gear_from: int, gear_to: int) -> int | None:
+    """t_eng: the first sample after the request with gear_to engaged (None: never)."""
+    g, i_req, n = ev.tr.engaged_gear, ev.i_req, ev.tr.t.size
     if g[i_req] != gear_from:
-        warn.append(f"engaged_gear is {g[i_req]} at the request, not gear_from = {gear_from}")
-    k_eng: int | None = None
+        ev.warn.append(f"engaged_gear is {g[i_req]} at the request, not gear_from = {gear_from}")
     if g[i_req] == gear_to:
-        warn.append(f"gear {gear_to} already engaged at the request")
+        ev.warn.append(f"gear {gear_to} already engaged at the request")
+    k_eng: int | None = None
     if i_req + 1 < n:
         sw = np.nonzero((g[i_req + 1:] == gear_to) & (g[i_req:-1] != gear_to))[0]
         if sw.size:
             k_eng = i_req + 1 + int(sw[0])
     if k_eng is None:
-        warn.append(f"gear {gear_to} never engaged after the request: engagement-based KPIs are NaN")
-    else:
-        out["t_engage_s"] = float(t[k_eng] - t_req)
+        ev.warn.append(f"gear {gear_to} never engaged after the request: engagement-based "
+                       f"KPIs are NaN")
+    return k_eng
 
-    # --- reference levels ---
-    a_ref, cnt = _window_mean(tr.accel, t, t_req - p.ref_window_s, t_req, eps)
-    t_ref, _ = _window_mean(tr.driveshaft_torque, t, t_req - p.ref_window_s, t_req, eps)
+
+def _pre_shift_levels(ev: _Eval) -> tuple[float, float]:
+    """(a_ref, driveshaft torque ref): raw means over the window before the request."""
+    tr, p, t = ev.tr, ev.p, ev.tr.t
+    t0 = ev.t_req - p.ref_window_s
+    a_ref, cnt = _window_mean(tr.accel, t, t0, ev.t_req, ev.eps)
+    t_ref, _ = _window_mean(tr.driveshaft_torque, t, t0, ev.t_req, ev.eps)
     need = round(p.ref_window_s * FS_HZ)
     if cnt == 0:
-        warn.append("no samples before t_request: pre-shift reference levels are NaN")
+        ev.warn.append("no samples before t_request: pre-shift reference levels are NaN")
     elif cnt < need:
-        warn.append(f"pre-shift reference window truncated to {cnt} of {need} samples")
-    out["a_ref_ms2"] = a_ref
-    out["driveshaft_torque_ref_Nm"] = t_ref
+        ev.warn.append(f"pre-shift reference window truncated to {cnt} of {need} samples")
+    return a_ref, t_ref
 
-    a_new = t_new = math.nan
-    if k_eng is not None:
-        w0 = t[k_eng] + p.new_level_window_s[0]
-        w1 = t[k_eng] + p.new_level_window_s[1]
-        a_new, cnt = _window_mean(tr.accel, t, w0, w1, eps)
-        need = round((p.new_level_window_s[1] - p.new_level_window_s[0]) * FS_HZ)
-        if cnt < max(1, need // 2):
-            warn.append(f"trace too short for the post-shift level window ({cnt} of {need} samples): "
-                        f"post-shift levels are NaN")
-            a_new = math.nan
-        else:
-            t_new, _ = _window_mean(tr.driveshaft_torque, t, w0, w1, eps)
-            if cnt < need:
-                warn.append(f"post-shift level window truncated to {cnt} of {need} samples")
-    out["a_new_ms2"] = a_new
-    out["driveshaft_torque_new_Nm"] = t_new
 
-    # --- acceleration hole ---
-    ts = te = math.nan
-    k_s: int | None = None
-    sgn = 1.0
+def _post_shift_levels(ev: _Eval, k_eng: int | None) -> tuple[float, float]:
+    """(a_new, driveshaft torque new): raw means over the window after t_eng; NaN if
+    fewer than half its samples exist."""
+    if k_eng is None:
+        return math.nan, math.nan
+    tr, p, t = ev.tr, ev.p, ev.tr.t
+    w0 = t[k_eng] + p.new_level_window_s[0]
+    w1 = t[k_eng] + p.new_level_window_s[1]
+    a_new, cnt = _window_mean(tr.accel, t, w0, w1, ev.eps)
+    need = round((p.new_level_window_s[1] - p.new_level_window_s[0]) * FS_HZ)
+    if cnt < max(1, need // 2):
+        ev.warn.append(f"trace too short for the post-shift level window ({cnt} of {need} "
+                       f"samples): post-shift levels are NaN")
+        return math.nan, math.nan
+    t_new, _ = _window_mean(tr.driveshaft_torque, t, w0, w1, ev.eps)
+    if cnt < need:
+        ev.warn.append(f"post-shift level window truncated to {cnt} of {need} samples")
+    return a_new, t_new
+
+
+def _hole_start(ev: _Eval, af: np.ndarray, a_ref: float) -> tuple[float, int | None, float]:
+    """(hole start time, its sample, sign of a_ref): the filtered acceleration's
+    first crossing below (1 - hole_drop) |a_ref| at or after the request."""
+    p, t, i_req = ev.p, ev.tr.t, ev.i_req
     if not math.isfinite(a_ref) or abs(a_ref) < p.min_level_ms2:
-        warn.append(f"pre-shift acceleration {a_ref:.3g} m/s^2 is below {p.min_level_ms2} m/s^2 "
-                    f"in magnitude: no acceleration hole defined")
+        ev.warn.append(f"pre-shift acceleration {a_ref:.3g} m/s^2 is below {p.min_level_ms2} "
+                       f"m/s^2 in magnitude: no acceleration hole defined")
+        return math.nan, None, 1.0
+    sgn = 1.0 if a_ref > 0 else -1.0
+    y = sgn * af
+    thr_s = (1.0 - p.hole_drop) * abs(a_ref)
+    below = np.nonzero(y[i_req:] < thr_s)[0]
+    if below.size == 0:
+        ev.warn.append(f"no acceleration hole: filtered acceleration never fell below "
+                       f"{1 - p.hole_drop:.0%} of the pre-shift level")
+        return math.nan, None, sgn
+    k_s = i_req + int(below[0])
+    if k_s == i_req:
+        ev.warn.append("filtered acceleration already below the hole threshold at the request")
+        return float(t[i_req]), k_s, sgn
+    return _crossing_time(t, y, k_s, thr_s), k_s, sgn
+
+
+def _hole_end(ev: _Eval, y: np.ndarray, sgn: float, k_s: int, ts: float, k_eng: int,
+              a_new: float) -> float:
+    """Hole end time: the upward crossing of (1 - hole_recovery) a_new by the signed
+    filtered acceleration y that starts the above-threshold stretch in progress at,
+    or first beginning after, t_eng - recovery_search_lead_s."""
+    p, t = ev.p, ev.tr.t
+    if sgn * a_new < p.min_level_ms2:
+        ev.warn.append(f"post-shift acceleration {a_new:.3g} m/s^2 is below {p.min_level_ms2} "
+                       f"m/s^2 or of the other sign: hole end not defined")
+        return math.nan
+    thr_e = (1.0 - p.hole_recovery) * sgn * a_new
+    above = y >= thr_e
+    k0 = max(k_s, int(np.searchsorted(t, t[k_eng] - p.recovery_search_lead_s - ev.eps)))
+    j: int | None
+    if above[k0]:
+        not_above = np.nonzero(~above[k_s:k0])[0]
+        j = k_s + int(not_above[-1]) + 1 if not_above.size else k_s
     else:
-        sgn = 1.0 if a_ref > 0 else -1.0
-        y = sgn * af
-        thr_s = (1.0 - p.hole_drop) * abs(a_ref)
-        below = np.nonzero(y[i_req:] < thr_s)[0]
-        if below.size == 0:
-            warn.append(f"no acceleration hole: filtered acceleration never fell below "
-                        f"{1 - p.hole_drop:.0%} of the pre-shift level")
-        else:
-            k_s = i_req + int(below[0])
-            if k_s == i_req:
-                ts = float(t[i_req])
-                warn.append("filtered acceleration already below the hole threshold at the request")
-            else:
-                ts = _crossing_time(t, y, k_s, thr_s)
-    if k_s is not None and k_eng is not None and math.isfinite(a_new):
-        y = sgn * af
-        if sgn * a_new < p.min_level_ms2:
-            warn.append(f"post-shift acceleration {a_new:.3g} m/s^2 is below {p.min_level_ms2} m/s^2 "
-                        f"or of the other sign: hole end not defined")
-        else:
-            thr_e = (1.0 - p.hole_recovery) * sgn * a_new
-            above = y >= thr_e
-            k0 = max(k_s, int(np.searchsorted(t, t[k_eng] - p.recovery_search_lead_s - eps)))
-            j: int | None
-            if above[k0]:
-                not_above = np.nonzero(~above[k_s:k0])[0]
-                j = k_s + int(not_above[-1]) + 1 if not_above.size else k_s
-            else:
-                up = np.nonzero(above[k0 + 1:])[0]
-                j = k0 + 1 + int(up[0]) if up.size else None
-            if j is None:
-                warn.append(f"acceleration never recovered to {1 - p.hole_recovery:.0%} of the "
-                            f"post-shift level: hole end is NaN")
-            elif j == k_s:
-                te = ts
-                warn.append("filtered acceleration never fell below the recovery threshold: "
-                            "shift time 0")
-            else:
-                te = _crossing_time(t, y, j, thr_e)
-    out["t_hole_start_s"] = ts - t_req
-    out["t_hole_end_s"] = te - t_req
-    out["shift_time_s"] = te - ts
+        up = np.nonzero(above[k0 + 1:])[0]
+        j = k0 + 1 + int(up[0]) if up.size else None
+    if j is None:
+        ev.warn.append(f"acceleration never recovered to {1 - p.hole_recovery:.0%} of the "
+                       f"post-shift level: hole end is NaN")
+        return math.nan
+    if j == k_s:
+        ev.warn.append("filtered acceleration never fell below the recovery threshold: "
+                       "shift time 0")
+        return ts
+    return _crossing_time(t, y, j, thr_e)
 
-    # --- analysis window ---
-    i0 = i1 = None
-    if math.isfinite(ts) and math.isfinite(te):
-        w_lo, w_hi = ts - p.window_before_s, te + p.window_after_s
-        if w_lo < t[0] - eps or w_hi > t[-1] + eps:
-            warn.append("analysis window around the hole clipped to the trace")
-        i0 = max(0, int(np.searchsorted(t, w_lo - eps, side="left")))
-        i1 = min(n - 1, int(np.searchsorted(t, w_hi + eps, side="right")) - 1)
-        k_end = i1
+
+def _analysis_window(ev: _Eval, ts: float, te: float) -> tuple[int | None, int | None, int]:
+    """(first, last sample of the analysis window, energy end sample); without a
+    complete hole no window and the energies run to the trace end."""
+    p, t = ev.p, ev.tr.t
+    n = t.size
+    if not (math.isfinite(ts) and math.isfinite(te)):
+        ev.warn.append("no complete acceleration hole: jerk, VDV and torque interruption are "
+                       "NaN; energies and phases taken to the trace end")
+        return None, None, n - 1
+    w_lo, w_hi = ts - p.window_before_s, te + p.window_after_s
+    if w_lo < t[0] - ev.eps or w_hi > t[-1] + ev.eps:
+        ev.warn.append("analysis window around the hole clipped to the trace")
+    i0 = max(0, int(np.searchsorted(t, w_lo - ev.eps, side="left")))
+    i1 = min(n - 1, int(np.searchsorted(t, w_hi + ev.eps, side="right")) - 1)
+    return i0, i1, i1
+
+
+def _comfort(ev: _Eval, af: np.ndarray, i0: int, i1: int) -> dict[str, float]:
+    """Jerk peak and RMS of the filtered acceleration, VDV of the Wd-weighted raw one,
+    over samples i0..i1."""
+    seg = np.gradient(af, _DT)[i0:i1 + 1]
+    aw = wd_weight(ev.tr.accel, FS_HZ)
+    return {"jerk_peak_ms3": float(np.max(np.abs(seg))),
+            "jerk_rms_ms3": float(np.sqrt(np.mean(seg * seg))),
+            "vdv_ms175": float(np.sum(aw[i0:i1 + 1] ** 4) * _DT) ** 0.25}
+
+
+def _torque_interruption(ev: _Eval, ts: float, te: float, t_ref: float,
+                         t_new: float) -> float:
+    """Missing driveshaft torque impulse below the line from t_ref to t_new over the
+    hole, trapezoidal rule on the samples plus the interpolated end points."""
+    if not (math.isfinite(t_ref) and math.isfinite(t_new)):
+        ev.warn.append("driveshaft torque reference levels are NaN: torque interruption is NaN")
+        return math.nan
+    if te == ts:
+        return 0.0
+    t = ev.tr.t
+    tt = np.concatenate([[ts], t[(t > ts) & (t < te)], [te]])
+    tq = np.interp(tt, t, ev.tr.driveshaft_torque)
+    ref = t_ref + (t_new - t_ref) * (tt - ts) / (te - ts)
+    miss = np.maximum(ref - tq, 0.0)
+    return float(np.sum(0.5 * (miss[1:] + miss[:-1]) * np.diff(tt)))
+
+
+def _sync_slip_at_engagement(ev: _Eval, k_eng: int) -> float:
+    """|sync_slip| on the last sample before t_eng, else the last contact's slip
+    within sync_lookback_s, else 0 (warning)."""
+    slip = ev.tr.sync_slip
+    s_last = float(slip[k_eng - 1])
+    if s_last != 0.0:
+        return abs(s_last)
+    lb = max(0, k_eng - round(ev.p.sync_lookback_s * FS_HZ))
+    nz = np.nonzero(slip[lb:k_eng] != 0.0)[0]
+    if nz.size:
+        return abs(float(slip[lb + int(nz[-1])]))
+    ev.warn.append(f"no synchronizer contact within {ev.p.sync_lookback_s * 1e3:.0f} ms "
+                   f"before engagement: slip at engagement taken as 0")
+    return 0.0
+
+
+def _clutch_lock(ev: _Eval, k_eng: int, k_end: int) -> dict[str, float]:
+    """Clutch re-lock after t_eng (slip below clutch_lock_slip_rads for
+    clutch_lock_hold_s), the slip it closed, and the engine speed's under- and
+    overshoot of the input shaft up to the lock (or the window end)."""
+    tr, p = ev.tr, ev.p
+    n = tr.t.size
+    slip = np.abs(tr.clutch_primary_speed - tr.clutch_secondary_speed)
+    low = slip < p.clutch_lock_slip_rads
+    hold = max(1, round(p.clutch_lock_hold_s * FS_HZ))
+    c = np.concatenate([[0], np.cumsum(low)])
+    ks = np.arange(k_eng, n)
+    ends = np.minimum(ks + hold, n)
+    ok = (c[ends] - c[ks]) == (ends - ks)
+    k_lock: int | None = int(ks[np.argmax(ok)]) if ok.any() else None
+    k_stop = max(k_eng, k_end)
+    res: dict[str, float] = {}
+    if k_lock is not None:
+        res["t_clutch_lock_s"] = float(tr.t[k_lock] - ev.t_req)
+        res["clutch_slip_at_close_rads"] = float(slip[k_lock - 1])
+        k_stop = k_lock
     else:
-        k_end = n - 1
-        warn.append("no complete acceleration hole: jerk, VDV and torque interruption are NaN; "
-                    "energies and phases taken to the trace end")
+        res["clutch_slip_at_close_rads"] = float(np.max(slip[k_eng:k_stop + 1]))
+        ev.warn.append(f"clutch never locked (slip < {p.clutch_lock_slip_rads} rad/s for "
+                       f"{p.clutch_lock_hold_s * 1e3:.0f} ms) after engagement: "
+                       f"clutch_slip_at_close_rads is the maximum slip from engagement to "
+                       f"the window end")
+    d = tr.engine_speed[k_eng:k_stop + 1] - tr.input_shaft_speed[k_eng:k_stop + 1]
+    res["engine_speed_undershoot_rads"] = max(0.0, -float(np.min(d)))
+    res["engine_speed_overshoot_rads"] = max(0.0, float(np.max(d)))
+    return res
 
-    if i0 is not None and i1 is not None and i1 >= i0:
-        seg = jk[i0:i1 + 1]
-        out["jerk_peak_ms3"] = float(np.max(np.abs(seg)))
-        out["jerk_rms_ms3"] = float(np.sqrt(np.mean(seg * seg)))
-        out["vdv_ms175"] = float(np.sum(aw[i0:i1 + 1] ** 4) * dt) ** 0.25
 
-    # --- torque interruption ---
-    if math.isfinite(ts) and math.isfinite(te):
-        if not (math.isfinite(t_ref) and math.isfinite(t_new)):
-            warn.append("driveshaft torque reference levels are NaN: torque interruption is NaN")
-        elif te == ts:
-            out["torque_interruption_Nms"] = 0.0
-        else:
-            inner = t[(t > ts) & (t < te)]
-            tt = np.concatenate([[ts], inner, [te]])
-            tq = np.interp(tt, t, tr.driveshaft_torque)
-            ref = t_ref + (t_new - t_ref) * (tt - ts) / (te - ts)
-            miss = np.maximum(ref - tq, 0.0)
-            out["torque_interruption_Nms"] = float(np.sum(0.5 * (miss[1:] + miss[:-1]) * np.diff(tt)))
+def _torque_peak(ev: _Eval, k_eng: int, t_new: float) -> dict[str, float]:
+    """Driveshaft torque peak within torque_peak_window_s after t_eng and its ratio
+    to the post-shift level."""
+    t, p = ev.tr.t, ev.p
+    kp = min(t.size - 1, int(np.searchsorted(t, t[k_eng] + p.torque_peak_window_s + ev.eps,
+                                             side="right")) - 1)
+    if t[-1] < t[k_eng] + p.torque_peak_window_s - ev.eps:
+        ev.warn.append("trace ends inside the torque peak window")
+    peak = float(np.max(ev.tr.driveshaft_torque[k_eng:kp + 1]))
+    res = {"driveshaft_torque_peak_Nm": peak}
+    if math.isfinite(t_new) and t_new > 0.0:
+        res["driveshaft_torque_peak_ratio"] = peak / t_new
+    else:
+        ev.warn.append("post-shift driveshaft torque is not positive: peak ratio is NaN")
+    return res
 
-    # --- engagement-based KPIs ---
-    if k_eng is not None:
-        # synchronizer slip handed over to the dog teeth
-        s_last = float(tr.sync_slip[k_eng - 1])
-        if s_last != 0.0:
-            out["slip_at_engagement_rads"] = abs(s_last)
-        else:
-            lb = max(0, k_eng - round(p.sync_lookback_s * FS_HZ))
-            nz = np.nonzero(tr.sync_slip[lb:k_eng] != 0.0)[0]
-            if nz.size:
-                out["slip_at_engagement_rads"] = abs(float(tr.sync_slip[lb + int(nz[-1])]))
-            else:
-                out["slip_at_engagement_rads"] = 0.0
-                warn.append(f"no synchronizer contact within {p.sync_lookback_s * 1e3:.0f} ms before "
-                            f"engagement: slip at engagement taken as 0")
 
-        # clutch re-lock
-        slip = np.abs(tr.clutch_primary_speed - tr.clutch_secondary_speed)
-        low = slip < p.clutch_lock_slip_rads
-        hold = max(1, round(p.clutch_lock_hold_s * FS_HZ))
-        c = np.concatenate([[0], np.cumsum(low)])
-        ks = np.arange(k_eng, n)
-        ends = np.minimum(ks + hold, n)
-        ok = (c[ends] - c[ks]) == (ends - ks)
-        k_lock: int | None = int(ks[np.argmax(ok)]) if ok.any() else None
-        k_stop = max(k_eng, k_end)
-        if k_lock is not None:
-            out["t_clutch_lock_s"] = float(t[k_lock] - t_req)
-            out["clutch_slip_at_close_rads"] = float(slip[k_lock - 1])
-            k_stop = k_lock
-        else:
-            out["clutch_slip_at_close_rads"] = float(np.max(slip[k_eng:k_stop + 1]))
-            warn.append(f"clutch never locked (slip < {p.clutch_lock_slip_rads} rad/s for "
-                        f"{p.clutch_lock_hold_s * 1e3:.0f} ms) after engagement: clutch_slip_at_close_rads "
-                        f"is the maximum slip from engagement to the window end")
-        d = tr.engine_speed[k_eng:k_stop + 1] - tr.input_shaft_speed[k_eng:k_stop + 1]
-        out["engine_speed_undershoot_rads"] = max(0.0, -float(np.min(d)))
-        out["engine_speed_overshoot_rads"] = max(0.0, float(np.max(d)))
-
-        # driveshaft torque peak
-        kp = min(n - 1, int(np.searchsorted(t, t[k_eng] + p.torque_peak_window_s + eps, side="right")) - 1)
-        if t[-1] < t[k_eng] + p.torque_peak_window_s - eps:
-            warn.append("trace ends inside the torque peak window")
-        peak = float(np.max(tr.driveshaft_torque[k_eng:kp + 1]))
-        out["driveshaft_torque_peak_Nm"] = peak
-        if math.isfinite(t_new) and t_new > 0.0:
-            out["driveshaft_torque_peak_ratio"] = peak / t_new
-        else:
-            warn.append("post-shift driveshaft torque is not positive: peak ratio is NaN")
-
-    # --- energies ---
-    out["energy_clutch_J"] = float(tr.energy_clutch[k_end] - tr.energy_clutch[i_req])
-    out["energy_sync_J"] = float(tr.energy_sync[k_end] - tr.energy_sync[i_req])
-
-    # --- phases ---
-    if tr.phase is not None:
-        ids, counts = np.unique(tr.phase[i_req:k_end + 1], return_counts=True)
-        names = dict(tr.phase_names or {})
-        durations = {int(i): int(cn) * dt for i, cn in zip(ids, counts)}
-        phase_out: dict[str, float] = {}
-        for pid in sorted(set(names) | set(durations)):
-            key = _phase_key(names.get(pid, str(pid)))
-            phase_out[key] = phase_out.get(key, 0.0) + durations.get(pid, 0.0)
-        out.update(phase_out)
-    out["warnings"] = warn
-    return out
+def _phase_durations(ev: _Eval, k_end: int) -> dict[str, float]:
+    """Time per phase from the request to the energy end sample, every named id
+    included (0.0 if absent)."""
+    tr = ev.tr
+    ids, counts = np.unique(tr.phase[ev.i_req:k_end + 1], return_counts=True)
+    names = dict(tr.phase_names or {})
+    durations = {int(i): int(cn) * _DT for i, cn in zip(ids, counts)}
+    phase_out: dict[str, float] = {}
+    for pid in sorted(set(names) | set(durations)):
+        key = _phase_key(names.get(pid, str(pid)))
+        phase_out[key] = phase_out.get(key, 0.0) + durations.get(pid, 0.0)
+    return phase_out

@@ -19,6 +19,7 @@ import math
 import numpy as np
 import pytest
 
+from ecu_tcu.errors import CalibrationError, TraceError
 from ecu_tcu.kpi import (KpiParams, ShiftTrace, butter2_lowpass_sos, jerk, lowpass_zero_phase,
                          shift_kpis, sos_response, sosfilt, vdv, wd_analog_response,
                          wd_weighting_sos)
@@ -312,7 +313,7 @@ def test_no_engagement_gives_nan_and_warnings():
 
 def test_inconsistent_lengths_raise_naming_the_array():
     n = 1600
-    with pytest.raises(ValueError, match="sync_slip has 1599 samples but t has 1600"):
+    with pytest.raises(TraceError, match="sync_slip has 1599 samples but t has 1600"):
         make_trace(rect_hole(n), k_neutral=650, k_eng=820, sync_slip=np.zeros(n - 1))
 
 
@@ -320,13 +321,28 @@ def test_non_1khz_sample_times_raise():
     n = 1600
     t = np.arange(n) * DT
     t[1000:] += 0.0005                                          # one 1.5 ms gap
-    with pytest.raises(ValueError, match=r"1 kHz.*samples 999 and 1000"):
+    with pytest.raises(TraceError, match=r"1 kHz.*samples 999 and 1000"):
         make_trace(rect_hole(n), k_neutral=650, k_eng=820, t=t)
-    with pytest.raises(ValueError, match="1 kHz"):
+    with pytest.raises(TraceError, match="1 kHz"):
         make_trace(rect_hole(n // 2), k_neutral=650, k_eng=None, t=np.arange(n // 2) * 2e-3)
 
 
 def test_request_outside_trace_raises():
     tr = make_trace(rect_hole(), k_neutral=650, k_eng=820, t_request=2.0)
-    with pytest.raises(ValueError, match="t_request"):
+    with pytest.raises(TraceError, match="t_request"):
         shift_kpis(tr, gear_from=1, gear_to=2)
+
+
+def test_input_errors_are_trace_and_calibration_errors():
+    """Impossible gears are TraceErrors, out-of-range KPI parameters CalibrationErrors,
+    word for word; both are ValueErrors (callers catching ValueError keep working)."""
+    tr = make_trace(rect_hole(), k_neutral=650, k_eng=820)
+    with pytest.raises(TraceError) as err:
+        shift_kpis(tr, gear_from=2, gear_to=2)
+    assert str(err.value) == "gear_from and gear_to are both 2"
+    with pytest.raises(TraceError, match=r"^gear_to must be a gear 1\.\.7, got 8$"):
+        shift_kpis(tr, gear_from=1, gear_to=8)
+    with pytest.raises(CalibrationError) as err:
+        KpiParams(hole_drop=1.0)
+    assert str(err.value) == "KpiParams.hole_drop must be in (0, 1)"
+    assert issubclass(TraceError, ValueError) and issubclass(CalibrationError, ValueError)
