@@ -111,6 +111,7 @@ class Tcu:
     # --- public -----------------------------------------------------------------
     @property
     def phase(self) -> Phase:
+        """The current phase: abort after a fault, drive between shifts."""
         if self.fault:
             return Phase.ABORT
         return self.shift.phase if self.shift else Phase.DRIVE
@@ -128,6 +129,7 @@ class Tcu:
         return True
 
     def step(self, inp: TcuInputs) -> TcuOutputs:
+        """One control period: schedule, run the shift phase or hold the gear."""
         if self.shift is None and not self.fault:
             self.gear = inp.engaged_gear or self.gear
             self._schedule(inp)
@@ -141,13 +143,14 @@ class Tcu:
             else:
                 self._run_phase(inp, out)
         else:
-            self._hold_gear(inp, out)
+            self._hold_gear(out)
             out.clutch_demand = self._clutch_cmd = 1.0
         out.phase = self.phase
         return out
 
     # --- scheduling ---------------------------------------------------------------
     def _schedule(self, inp: TcuInputs) -> None:
+        """Paddle edges first, then the automatic shift map."""
         req = inp.shift_request
         if req != self.last_request and req in (ShiftRequest.UP, ShiftRequest.DOWN):  # edge
             self.start_shift(self.gear + (1 if req == ShiftRequest.UP else -1), inp.t)
@@ -165,6 +168,7 @@ class Tcu:
         return min(rpm, s.upshift_max_rpm) * RPM
 
     def _auto(self, inp: TcuInputs) -> None:
+        """Automatic up/downshift by the ShiftSchedule."""
         s = self.cal.schedule
         if inp.t - self.t_last_shift < s.min_interval_s or inp.pedal < s.min_pedal:
             return
@@ -177,6 +181,7 @@ class Tcu:
 
     # --- phases -------------------------------------------------------------------
     def _next_phase(self, inp: TcuInputs) -> None:
+        """Advance in the strategy's sequence; after the last phase the shift is done."""
         s = self.shift
         i = self._seq.index(s.phase)
         if i + 1 < len(self._seq):
@@ -190,6 +195,7 @@ class Tcu:
             self.shift = None
 
     def _check_faults(self, inp: TcuInputs) -> None:
+        """Plant fault bits, stale sensor frames or a phase over its time limit abort."""
         s = self.shift
         if inp.plant_faults:
             self._abort(inp.t, f"plant fault bits {inp.plant_faults}")
@@ -204,6 +210,7 @@ class Tcu:
         self.history.append((t, f"abort: {why}"))
 
     def _run_phase(self, inp: TcuInputs, out: TcuOutputs) -> None:
+        """The current phase's commands; the next phase once it reports done."""
         s = self.shift
         tau = inp.t - s.t_phase
         done = self._handlers[s.phase](inp, out, tau)
@@ -224,13 +231,15 @@ class Tcu:
         return inp.output_shaft_speed * self.ratios[self.shift.gear_to - 1]
 
     def _torque_down(self, inp: TcuInputs, out: TcuOutputs, tau: float) -> bool:
+        """Torque limit ramps to zero; conventional: the clutch opens meanwhile,
+        partial-clutch: it stays closed until the estimate is below low_torque."""
         s, c = self.shift, self.cal
         if tau == 0.0:
             s.torque_at_start = max(inp.engine_torque_estimate, 0.0)
         f = min(1.0, tau / c.torque_down_time)
         out.intervention = Intervention.TORQUE_LIMIT
         out.torque_limit = (1.0 - f) * s.torque_at_start
-        self._hold_gear(inp, out, gear=s.gear_from)
+        self._hold_gear(out, gear=s.gear_from)
         if self._partial():
             out.clutch_demand = 1.0
             return f >= 1.0 and inp.engine_torque_estimate < c.low_torque
@@ -238,6 +247,8 @@ class Tcu:
         return out.clutch_demand == 0.0 and inp.clutch_position < self.bite
 
     def _gear_out(self, inp: TcuInputs, out: TcuOutputs, tau: float) -> bool:
+        """Old rail to neutral at zero torque limit (conventional: the motor pulls the
+        engine speed down meanwhile)."""
         s, c = self.shift, self.cal
         out.intervention = Intervention.TORQUE_LIMIT
         out.torque_limit = 0.0
@@ -263,6 +274,8 @@ class Tcu:
         return remaining < band
 
     def _sync(self, inp: TcuInputs, out: TcuOutputs, tau: float) -> bool:
+        """New rail into gear while the ECU holds the new gear's speed (plus offset);
+        done once the sleeve is past the dog position."""
         s, c = self.shift, self.cal
         g = s.gear_to - 1
         r = self.rail[g]
@@ -279,8 +292,10 @@ class Tcu:
         return False
 
     def _clutch_in(self, inp: TcuInputs, out: TcuOutputs, tau: float) -> bool:
+        """Clutch closes by the slip-dependent ramp while the torque limit ramps back;
+        conventional: first waits at the bite point while the slip is large."""
         s, c = self.shift, self.cal
-        self._hold_gear(inp, out, gear=s.gear_to)
+        self._hold_gear(out, gear=s.gear_to)
         slip = inp.engine_speed - inp.input_shaft_speed
         if (not self._partial() and abs(slip) > c.clutch_match_slip
                 and tau < c.clutch_match_wait):
@@ -305,13 +320,13 @@ class Tcu:
         return out.clutch_demand >= 1.0 and inp.clutch_position > CLUTCH_CLOSED and f >= 1.0
 
     # --- actuators ------------------------------------------------------------------
-    def _drive_rail(self, out: TcuOutputs, rail: int, x: float, target: float,
-                    i_max: float | None = None) -> None:
-        i_minus, i_plus = self.positioners[rail].currents(x, target, self.dt, i_max)
+    def _drive_rail(self, out: TcuOutputs, rail: int, x: float, target: float) -> None:
+        """Position loop of one rail towards target (m) -> its two valve currents."""
+        i_minus, i_plus = self.positioners[rail].currents(x, target, self.dt)
         out.valves[2 * rail] = i_minus
         out.valves[2 * rail + 1] = i_plus
 
-    def _hold_gear(self, inp: TcuInputs, out: TcuOutputs, gear: int | None = None) -> None:
+    def _hold_gear(self, out: TcuOutputs, gear: int | None = None) -> None:
         """Keep the engaged sleeve pressed into its gear with a small current."""
         g = gear if gear is not None else self.gear
         if not g:

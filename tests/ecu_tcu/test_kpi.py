@@ -1,6 +1,5 @@
 """Shift KPIs (ecu_tcu.kpi) on synthetic 1 kHz traces whose answers are known in
-closed form. Pure numpy, no plant and no numba involved; the whole file runs in well
-under a second.
+closed form. Pure numpy, no plant and no numba involved.
 
 Closed forms used below, for the acceleration filter (2nd-order Butterworth at f_c
 run forwards and backwards, |H(f)|^2 = 1 / (1 + (f/f_c)^4)), with a = 2 pi f_c / sqrt 2:
