@@ -151,6 +151,7 @@ log = logging.getLogger(__name__)
 
 W_MAX = 1200.0                # rad/s, range of the plant's speed outputs
 TORQUE_RANGE = (-500.0, 1500.0)   # N*m, DBC range of TorqueLimit / estimates
+MOTOR_RANGE = (-500.0, 500.0)     # N*m, DBC range of EmotorTorqueEstimate
 SPEED_RING = 256              # samples of the instantaneous speed kept for the filter
 CHARGE_RING = 128             # samples of the charge torque kept for the BDC delay
 FULL_PEDAL = 0.999            # pedal at or above: full load, no spark trimming
@@ -158,14 +159,14 @@ FULL_PEDAL = 0.999            # pedal at or above: full load, no spark trimming
 
 @dataclass
 class EcuInputs:
-    """What the ECU reads each period (SI)."""
+    """What the ECU reads each period (SI; enums as bus ids, anything may be garbage)."""
 
     pedal: float = 0.0            # 0..1 accelerator
-    drive_mode: int = 0           # 0 comfort, 1 sport
+    drive_mode: int = DriveMode.COMFORT
     engine_speed: float = 0.0     # rad/s instantaneous
     engine_speed_avg: float = 0.0  # rad/s 720 deg average
     engaged_gear: int = 0
-    intervention: int = 0         # 0 none, 1 torque limit, 2 speed target
+    intervention: int = Intervention.NONE
     torque_limit: float = 0.0     # N*m crank torque engine + motor shall not exceed (1)
     retard_request: float = 0.0   # rad, minimum retard the TCU asks for
     cut_request: float = 0.0      # cylinders cut per 6 firings the TCU asks for
@@ -844,7 +845,7 @@ class Ecu:
             eturbo_assist=1.0 if self._eturbo else 0.0,
             wastegate=d.wastegate,
             torque_estimate=_clip(t_est, *TORQUE_RANGE),
-            emotor_torque_estimate=_clip(self._m_em, -500.0, 500.0),
+            emotor_torque_estimate=_clip(self._m_em, *MOTOR_RANGE),
             max_torque_available=_clip(self.full_load(wa) + env.motor, *TORQUE_RANGE),
             intervention_active=d.active,
         )

@@ -269,6 +269,25 @@ def test_nan_and_out_of_range_inputs_give_finite_outputs_in_range(params):
     _in_range(oa)
 
 
+def test_non_finite_state_resets_to_the_safe_outputs(params, caplog):
+    """A NaN in an internal state (the motor estimate) gives the safe outputs for that
+    step (throttle 0, no retard or cut, motor off, max torque = full load, exactly)
+    and a logged reset naming the non-finite output; the next step runs normally."""
+    ecu = Ecu(params)
+    w = 3000 * RPM
+    for _ in range(5):
+        ecu.step(steady(w, pedal=0.3))
+    ecu._m_em = math.nan
+    out = ecu.step(steady(w, pedal=0.3))
+    assert (out.throttle, out.ignition_retard, out.ignition_cut, out.emotor_demand) == \
+        (0.0, 0.0, 0.0, 0.0)
+    assert out.max_torque_available == ecu.full_load(w)
+    assert "ECU step failed (non-finite emotor_torque_estimate); reset" in caplog.text
+    out = ecu.step(steady(w, pedal=0.3))
+    _in_range(out)
+    assert out.throttle > 0.0
+
+
 # ---------------------------------------------------------------------------
 # Closed loop with the plant (1 ms ticks, no CAN)
 # ---------------------------------------------------------------------------
