@@ -161,6 +161,8 @@ class ShiftContext:
     phase: Phase = Phase.TORQUE_DOWN
     torque_at_start: float = 0.0         # N*m engine torque estimate at the request
     t_clutch: float | None = None        # clutch-in: the speed-matching wait ended
+    partial_clutch: bool = False         # a partial-clutch upshift (clutch kept closed)
+    air_path: bool = False               # conventional upshift: the cut closes the throttle
 
 
 def sequence(strategy: Strategy, upshift: bool) -> tuple[Phase, ...]:

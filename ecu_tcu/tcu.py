@@ -32,6 +32,11 @@ from ecu_tcu.strategies import (
 from plant.params import PlantParams, load_params
 from plant.units import RPM
 
+# enum members bound once: attribute lookups on an Enum class are slow in CPython 3.11
+_NO_IV, _TORQUE, _SPEED = Intervention.NONE, Intervention.TORQUE_LIMIT, Intervention.SPEED_TARGET
+_DRIVE, _ABORT = Phase.DRIVE, Phase.ABORT
+_UP, _DOWN = ShiftRequest.UP, ShiftRequest.DOWN
+
 RAIL_NAMES = ("a", "b", "c", "d")
 NO_TORQUE_LIMIT = 1500.0        # N*m: top of TorqueLimit's DBC range, the limit "none"
 CLUTCH_CLOSED = 0.95            # clutch position above which clutch-in may end
@@ -113,8 +118,8 @@ class Tcu:
     def phase(self) -> Phase:
         """The current phase: abort after a fault, drive between shifts."""
         if self.fault:
-            return Phase.ABORT
-        return self.shift.phase if self.shift else Phase.DRIVE
+            return _ABORT
+        return self.shift.phase if self.shift else _DRIVE
 
     def start_shift(self, gear_to: int, t: float) -> bool:
         """Begin a shift from the current gear; False if not possible now."""
@@ -123,8 +128,10 @@ class Tcu:
             return False
         up = gear_to > self.gear
         self._seq = sequence(self.strategy, up)
-        self.shift = ShiftContext(gear_from=self.gear, gear_to=gear_to, t_start=t,
-                                  t_phase=t, phase=self._seq[0])
+        self.shift = ShiftContext(
+            gear_from=self.gear, gear_to=gear_to, t_start=t, t_phase=t, phase=self._seq[0],
+            partial_clutch=up and self.strategy is Strategy.PARTIAL_CLUTCH,
+            air_path=up and self.strategy is Strategy.CONVENTIONAL)
         self.history.append((t, f"shift {self.gear}->{gear_to} ({self.strategy})"))
         return True
 
@@ -152,8 +159,8 @@ class Tcu:
     def _schedule(self, inp: TcuInputs) -> None:
         """Paddle edges first, then the automatic shift map."""
         req = inp.shift_request
-        if req != self.last_request and req in (ShiftRequest.UP, ShiftRequest.DOWN):  # edge
-            self.start_shift(self.gear + (1 if req == ShiftRequest.UP else -1), inp.t)
+        if req != self.last_request and (req == _UP or req == _DOWN):   # paddle edge
+            self.start_shift(self.gear + (1 if req == _UP else -1), inp.t)
         self.last_request = req
         if self.shift is None and self.auto_shift and self.gear:
             self._auto(inp)
@@ -216,15 +223,10 @@ class Tcu:
         done = self._handlers[s.phase](inp, out, tau)
         # conventional upshift: the torque cut goes through the throttle too (Fig. 36),
         # the partial-clutch one keeps it open for the boost (Fig. 38)
-        out.air_path = int(self.strategy is Strategy.CONVENTIONAL and s.gear_to > s.gear_from
-                           and out.intervention != Intervention.NONE)
+        out.air_path = int(s.air_path and out.intervention != _NO_IV)
         if done:
             self._next_phase(inp)
         self._clutch_cmd = out.clutch_demand
-
-    def _partial(self) -> bool:
-        return (self.strategy is Strategy.PARTIAL_CLUTCH
-                and self.shift.gear_to > self.shift.gear_from)
 
     def _sync_speed(self, inp: TcuInputs) -> float:
         """Input-shaft (and engine) speed of the new gear at the current output speed."""
@@ -237,10 +239,10 @@ class Tcu:
         if tau == 0.0:
             s.torque_at_start = max(inp.engine_torque_estimate, 0.0)
         f = min(1.0, tau / c.torque_down_time)
-        out.intervention = Intervention.TORQUE_LIMIT
+        out.intervention = _TORQUE
         out.torque_limit = (1.0 - f) * s.torque_at_start
         self._hold_gear(out, gear=s.gear_from)
-        if self._partial():
+        if s.partial_clutch:
             out.clutch_demand = 1.0
             return f >= 1.0 and inp.engine_torque_estimate < c.low_torque
         out.clutch_demand = max(0.0, 1.0 - tau / c.clutch_open_time)
@@ -250,10 +252,10 @@ class Tcu:
         """Old rail to neutral at zero torque limit (conventional: the motor pulls the
         engine speed down meanwhile)."""
         s, c = self.shift, self.cal
-        out.intervention = Intervention.TORQUE_LIMIT
+        out.intervention = _TORQUE
         out.torque_limit = 0.0
-        out.clutch_demand = 1.0 if self._partial() else 0.0
-        if not self._partial():
+        out.clutch_demand = 1.0 if s.partial_clutch else 0.0
+        if not s.partial_clutch:
             out.emotor_request = c.emotor_pull
         r = self.rail[s.gear_from - 1]
         self._drive_rail(out, r, inp.forks[r], 0.0)
@@ -262,7 +264,7 @@ class Tcu:
     def _speed_match(self, inp: TcuInputs, out: TcuOutputs, tau: float) -> bool:
         """Partial-clutch: clutch closed, engine and motor pull the input side down."""
         target = self._sync_speed(inp)
-        out.intervention = Intervention.SPEED_TARGET
+        out.intervention = _SPEED
         out.speed_target = target
         remaining = abs(inp.input_shaft_speed - target)
         c = self.cal
@@ -279,9 +281,9 @@ class Tcu:
         s, c = self.shift, self.cal
         g = s.gear_to - 1
         r = self.rail[g]
-        out.intervention = Intervention.SPEED_TARGET
+        out.intervention = _SPEED
         out.speed_target = self._sync_speed(inp) + c.sync_speed_offset
-        if self._partial():
+        if s.partial_clutch:
             out.clutch_demand = 1.0 - c.clutch_opening
         else:
             out.clutch_demand = 0.0
@@ -297,25 +299,25 @@ class Tcu:
         s, c = self.shift, self.cal
         self._hold_gear(out, gear=s.gear_to)
         slip = inp.engine_speed - inp.input_shaft_speed
-        if (not self._partial() and abs(slip) > c.clutch_match_slip
+        if (not s.partial_clutch and abs(slip) > c.clutch_match_slip
                 and tau < c.clutch_match_wait):
             # speed matching still under way: wait at the bite point, let the ECU pull
             out.clutch_demand = self.clutch_in.demand
-            out.intervention = Intervention.SPEED_TARGET
+            out.intervention = _SPEED
             out.speed_target = inp.input_shaft_speed + c.sync_speed_offset
             s.t_clutch = inp.t
             return False
         out.clutch_demand = self.clutch_in.step(slip, self.dt)
-        if self._partial():
+        if s.partial_clutch:
             out.clutch_demand = min(1.0, out.clutch_demand + c.reclose_rate * tau)
         tau = inp.t - (s.t_phase if s.t_clutch is None else s.t_clutch)
         f = min(1.0, tau / c.torque_up_time)
         if (abs(slip) > c.speed_hold_slip * self.clutch_in.lock_slip and f < 1.0
-                and not self._partial()):
-            out.intervention = Intervention.SPEED_TARGET
+                and not s.partial_clutch):
+            out.intervention = _SPEED
             out.speed_target = inp.input_shaft_speed + c.sync_speed_offset
         else:
-            out.intervention = Intervention.TORQUE_LIMIT if f < 1.0 else Intervention.NONE
+            out.intervention = _TORQUE if f < 1.0 else _NO_IV
             out.torque_limit = NO_TORQUE_LIMIT * f if f < 1.0 else NO_TORQUE_LIMIT
         return out.clutch_demand >= 1.0 and inp.clutch_position > CLUTCH_CLOSED and f >= 1.0
 
@@ -338,7 +340,7 @@ class Tcu:
     def _safe_state(self, inp: TcuInputs, out: TcuOutputs) -> None:
         """Abort: every rail to neutral, clutch open, no torque intervention."""
         out.clutch_demand = self._clutch_cmd = 0.0
-        out.intervention = Intervention.NONE
+        out.intervention = _NO_IV
         for r in range(len(RAIL_NAMES)):
             if abs(inp.forks[r]) > self.cal.neutral_band:
                 self._drive_rail(out, r, inp.forks[r], 0.0)
