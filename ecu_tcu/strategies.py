@@ -95,10 +95,13 @@ def phase_names() -> dict[int, str]:
 
 @dataclass(frozen=True)
 class ShiftSchedule:
-    """Automatic shift map (a real TCU's calibration table, so in rpm at the crank).
+    """Automatic shift map, engine speeds in rpm like a real TCU's shift map (the TCU
+    converts them with :data:`plant.units.RPM`).
 
-    Upshift above ``base + slope * pedal`` rpm per drive mode, at most ``max_upshift``;
-    downshift below ``downshift_rpm`` with the pedal above ``downshift_min_pedal``.
+    Upshift above ``base + slope * pedal`` rpm per drive mode, at most
+    ``upshift_max_rpm``; downshift below ``downshift_rpm`` with the pedal above
+    ``downshift_min_pedal``; no automatic shift with the pedal below ``min_pedal`` or
+    within ``min_interval_s`` of the last shift's end.
     """
 
     upshift_base_comfort_rpm: float = 2200.0
@@ -107,9 +110,9 @@ class ShiftSchedule:
     upshift_slope_sport_rpm: float = 3600.0       # rpm per unit pedal
     upshift_max_rpm: float = 7600.0               # below the rev limiter
     downshift_rpm: float = 1300.0
-    downshift_min_pedal: float = 0.2              # 1: downshift only when asked for power
-    min_pedal: float = 0.05                       # 1: no automatic shift with the foot off
-    min_interval_s: float = 0.8                   # s: from the end of a shift to the next
+    downshift_min_pedal: float = 0.2              # pedal 0..1: asking for power
+    min_pedal: float = 0.05                       # pedal 0..1: the foot on the pedal
+    min_interval_s: float = 0.8                   # s
 
 
 @dataclass
@@ -156,7 +159,7 @@ class ShiftContext:
 
     gear_from: int
     gear_to: int
-    t_start: float
+    t_start: float                       # the shift began
     t_phase: float = 0.0                 # the current phase began
     phase: Phase = Phase.TORQUE_DOWN
     torque_at_start: float = 0.0         # N*m engine torque estimate at the request
