@@ -95,14 +95,15 @@ def test_spark_path_realises_the_torque(ecu_model):
     assert (retard / DEG, cut) == (pytest.approx(44.4, abs=0.1), 0)
 
 
-@pytest.mark.parametrize("rpm", [0, 650, 3000, 7400])
-def test_friction_and_motor_are_the_plant_kernels(ecu_model, rpm):
-    """The ECU's zero-load friction is the plant's friction law at M_i = 0 and its
-    motor envelope the plant's, exactly (no tolerance): the model predicts the physics."""
-    e, w = ecu_model, rpm * RPM
-    assert e.friction_zero_load(w) == e.engine.friction(0.0, w, e.full_load(w))
-    for generating in (True, False):
-        assert e.motor_available(w, generating) == e.motor.available(w, generating)
+def test_friction_and_motor_are_the_plant_kernels(ecu_model):
+    """Over 0..1200 rad/s the ECU's zero-load friction (its own float arithmetic, a
+    kernel call would cost more than the formula) is the plant's friction law at
+    M_i = 0, and its motor envelope the plant's, exactly (no tolerance)."""
+    e = ecu_model
+    for w in np.linspace(0.0, 1200.0, 241):
+        assert e.friction_zero_load(w) == e.engine.friction(0.0, w, e.full_load(w))
+        for generating in (True, False):
+            assert e.motor_available(w, generating) == e.motor.available(w, generating)
     assert e.motor_available(-5.0, False) == e.motor.available(0.0, False)
 
 
