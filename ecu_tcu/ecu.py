@@ -376,8 +376,9 @@ class Ecu:
 
     # ------------------------------------------------------- model functions
     def friction_zero_load(self, omega: float) -> float:
-        """Friction at zero load, N*m: M_r,ref s_n w / w_rated (eq. 48, speed part;
-        the plant's friction_torque for M_i <= M_r0)."""
+        """Friction at zero load, N*m: M_r,ref s_n w / w_rated (eq. 48, speed part),
+        the plant's friction law at M_i = 0 in the same operation order (asked
+        several times a step: plain floats are cheaper than a kernel call)."""
         m = self.engine
         return m.friction_reference * m.friction_speed_share * omega / m.rated_speed
 
