@@ -1,28 +1,35 @@
-"""``amt-hil``: the command line. Each subcommand lives in ``hil/commands/<name>.py``."""
+"""``amt-hil``: the command line, a registry of subcommands.
+
+Commands are found the way python-can finds its interfaces: through the entry-point
+group ``amt_hil.commands`` (``[project.entry-points."amt_hil.commands"]`` in
+pyproject.toml), each entry ``name = "package.module"``, each module with
+``register(subparsers)`` adding the subcommand ``name``. hil's own commands
+(``hil/commands/``) register the same way as the controllers' (``ecu_tcu/commands/``),
+so hil never imports a package that adds commands. A command whose module cannot be
+loaded stays listed; running it reports why (:class:`hil.errors.CommandLoadError`).
+
+A command module may name the error roots of its package in ``ERRORS`` (a tuple of
+exception classes); those are reported like hil's and the plant's own errors.
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
 import sys
+from importlib.metadata import EntryPoint, entry_points
+from types import ModuleType
 
-from hil.commands import calibrate_sync as calibrate_sync_cmd
-from hil.commands import compare as compare_cmd
-from hil.commands import dbc_info as dbc_info_cmd
-from hil.commands import driver as driver_cmd
-from hil.commands import ecu as ecu_cmd
-from hil.commands import engine as engine_cmd
-from hil.commands import serve as serve_cmd
-from hil.commands import shift as shift_cmd
-from hil.commands import simulate as simulate_cmd
-from hil.commands import tcu as tcu_cmd
-from hil.commands import vcan_setup as vcan_setup_cmd
-from hil.errors import HilError
+from hil.errors import CommandLoadError, HilError
 from plant.errors import PlantError
 
-COMMANDS = (engine_cmd, calibrate_sync_cmd, simulate_cmd, serve_cmd, shift_cmd, compare_cmd,
-            ecu_cmd,
-            tcu_cmd, driver_cmd, dbc_info_cmd, vcan_setup_cmd)
+GROUP = "amt_hil.commands"
+
+
+def command_entry_points() -> list[EntryPoint]:
+    """The registered commands, by name (one entry per name)."""
+    found = {ep.name: ep for ep in entry_points(group=GROUP)}
+    return [found[name] for name in sorted(found)]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,19 +40,52 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more log output (-v info, -vv debug)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in COMMANDS:
-        module.register(sub)
+    eps = command_entry_points()
+    if not eps:
+        parser.error(f"no commands registered in the entry-point group {GROUP!r}: "
+                     "install the package (pip install -e .)")
+    for ep in eps:
+        _register(sub, ep)
     return parser
+
+
+def _register(sub: argparse._SubParsersAction, ep: EntryPoint) -> None:
+    """Load one command and let it add its parser; a broken one gets a stand-in."""
+    try:
+        module = ep.load()
+        if not isinstance(module, ModuleType):
+            raise TypeError(f"{ep.value} is not a module")
+        module.register(sub)
+        if ep.name not in sub.choices:
+            raise LookupError(f"{ep.value}.register() added no command {ep.name!r}")
+    except Exception as err:        # any failure of a plugin's import or register
+        _unavailable(sub, ep, err)
+        return
+    sub.choices[ep.name].set_defaults(errors=tuple(getattr(module, "ERRORS", ())))
+
+
+def _unavailable(sub: argparse._SubParsersAction, ep: EntryPoint, err: Exception) -> None:
+    problem = (f"command {ep.name!r} cannot be loaded from {ep.value} "
+               f"({type(err).__name__}: {err})")
+
+    def fail(_args: argparse.Namespace) -> int:
+        raise CommandLoadError(problem)
+
+    p = sub.choices.get(ep.name) or sub.add_parser(
+        ep.name, help=f"(unavailable: {ep.value} cannot be loaded)", add_help=False)
+    p.set_defaults(func=fail, errors=(), unavailable=True)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, rest = parser.parse_known_args(argv)
+    if rest and not getattr(args, "unavailable", False):   # a stand-in takes anything
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
     logging.basicConfig(level=(logging.WARNING, logging.INFO, logging.DEBUG)[min(2, args.verbose)],
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except (PlantError, HilError) as err:
+    except (PlantError, HilError, *args.errors) as err:
         print(f"amt-hil {args.command}: error: {err}", file=sys.stderr)
         return 2
 

@@ -1,10 +1,12 @@
 """Errors raised by the hil package.
 
-Hierarchy (after python-can's ``can.exceptions``)::
+Hierarchy (after python-can's ``can.exceptions``: a root, subclasses that also
+inherit the matching built-in, ``raise ... from err``)::
 
     HilError                    root of everything hil raises
      +-- ConfigError            (also ValueError) DBC, mapping or sidecar problems;
      |                          carries every problem found, not just the first
+     +-- CommandLoadError       (also ImportError) a registered command cannot be loaded
      +-- ServerAbort            (also RuntimeError) the real-time loop gave up
                                 (more overruns than --max-overruns)
 
@@ -26,6 +28,11 @@ class ConfigError(HilError, ValueError):
         self.problems = list(problems)
         lines = "\n  ".join(self.problems)
         super().__init__(f"{source}: {len(self.problems)} problem(s):\n  {lines}")
+
+
+class CommandLoadError(HilError, ImportError):
+    """A command registered in the ``amt_hil.commands`` entry-point group cannot be
+    loaded (its module fails to import or has no working ``register``)."""
 
 
 class ServerAbort(HilError, RuntimeError):

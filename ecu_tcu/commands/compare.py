@@ -17,7 +17,7 @@ from pathlib import Path
 
 from ecu_tcu.strategies import ShiftCalibration
 from ecu_tcu.system import run_shift
-from hil.commands.shift import KPI_ROWS, kpi_table, kpis_of
+from ecu_tcu.commands.shift import KPI_ROWS, kpi_table, kpis_of
 from plant.errors import ParameterError
 from plant.params import load_params
 

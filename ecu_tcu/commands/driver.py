@@ -17,7 +17,7 @@ import numpy as np
 
 from ecu_tcu.driver import PaddleDriver
 from ecu_tcu.nodes import DriverNode
-from hil.commands.node_common import add_bus_options, run_node
+from ecu_tcu.commands.node_common import add_bus_options, run_node
 from plant.errors import ParameterError
 from plant.params import parse_toml, read_text_file
 from plant.units import RPM

@@ -6,7 +6,7 @@ import argparse
 
 from ecu_tcu.ecu import Ecu
 from ecu_tcu.nodes import EcuNode
-from hil.commands.node_common import add_bus_options, run_node
+from ecu_tcu.commands.node_common import add_bus_options, run_node
 from plant.params import load_params
 
 

@@ -8,7 +8,7 @@ import json
 from ecu_tcu.nodes import TcuNode
 from ecu_tcu.strategies import STRATEGIES
 from ecu_tcu.tcu import Tcu
-from hil.commands.node_common import add_bus_options, run_node
+from ecu_tcu.commands.node_common import add_bus_options, run_node
 from plant.params import load_params
 
 
@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.commands.shift import calibration
+    from ecu_tcu.commands.shift import calibration
 
     tcu = Tcu(load_params(args.params), args.strategy, calibration(args),
               auto_shift=not args.no_auto)

@@ -1,1 +1,2 @@
-"""One module per ``amt-hil`` subcommand; each has ``register(subparsers)``."""
+"""hil's ``amt-hil`` subcommands, one module each with ``register(subparsers)``,
+registered as entry points (pyproject.toml, group ``amt_hil.commands``)."""
