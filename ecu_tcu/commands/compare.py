@@ -12,16 +12,14 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 from pathlib import Path
 
 from ecu_tcu.strategies import ShiftCalibration
 from ecu_tcu.system import run_shift
-from ecu_tcu.commands.shift import KPI_ROWS, kpi_table, kpis_of
+from ecu_tcu.report import KPI_ROWS, MS, kpi_table, kpis_of
 from plant.errors import ParameterError
 from plant.params import load_params
-
-RPM = 30.0 / math.pi
+from plant.units import PERCENT, RPM
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -54,12 +52,12 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = {"conventional": run_shift(args.gear_from, args.gear_to, "conventional",
-                                      args.pedal / 100, params)}
+                                      args.pedal * PERCENT, params)}
     for o in openings:
         cal = ShiftCalibration()
-        cal.clutch_opening = o / 100.0
+        cal.clutch_opening = o * PERCENT
         runs[f"partial {o:g} %"] = run_shift(args.gear_from, args.gear_to, "partial-clutch",
-                                             args.pedal / 100, params, cal)
+                                             args.pedal * PERCENT, params, cal)
     kpis = {name: kpis_of(r, args.gear_from, args.gear_to) for name, r in runs.items()}
     print(kpi_table(kpis))
     (out / "comparison.json").write_text(json.dumps(kpis, indent=2, default=float))
@@ -83,7 +81,7 @@ def plot(path: Path, runs: dict, kpis: dict, openings: list[float],
     for name, r in runs.items():
         t = r.t - r.t_request
         ls = "-" if name == "conventional" else "--"
-        ax[0, 0].plot(t, r.out("engine_speed") * RPM, ls, lw=1, label=name)
+        ax[0, 0].plot(t, r.out("engine_speed") / RPM, ls, lw=1, label=name)
         ax[0, 1].plot(t, r.out("driveshaft_torque"), ls, lw=1, label=name)
         ax[1, 0].plot(t, r.out("vehicle_accel"), ls, lw=1, label=name)
     ax[0, 0].set_title("engine speed, rpm")
@@ -91,13 +89,13 @@ def plot(path: Path, runs: dict, kpis: dict, openings: list[float],
     ax[1, 0].set_title("longitudinal acceleration, m/s^2")
     partial = [kpis[f"partial {o:g} %"] for o in openings]
     a2 = ax[1, 1]
-    a2.plot(openings, [k["shift_time_s"] * 1e3 for k in partial], "o-", label="shift time, ms")
+    a2.plot(openings, [k["shift_time_s"] / MS for k in partial], "o-", label="shift time, ms")
     a2.plot(openings, [k["driveshaft_torque_peak_Nm"] / 10 for k in partial], "s-",
             label="peak driveshaft torque / 10, N*m")
     a2.plot(openings, [k["energy_clutch_J"] / 10 for k in partial], "^-",
             label="clutch energy / 10, J")
     conv = kpis["conventional"]
-    a2.axhline(conv["shift_time_s"] * 1e3, color="grey", ls=":", label="conventional shift time")
+    a2.axhline(conv["shift_time_s"] / MS, color="grey", ls=":", label="conventional shift time")
     a2.set_xlabel("partial-clutch opening, % of travel")
     a2.set_title("partial-clutch opening sweep (Fig. 39)")
     for a in ax.flat:

@@ -20,7 +20,7 @@ from ecu_tcu.nodes import DriverNode
 from ecu_tcu.commands.node_common import add_bus_options, run_node
 from plant.errors import ParameterError
 from plant.params import parse_toml, read_text_file
-from plant.units import RPM
+from plant.units import PERCENT, RPM
 
 TABLES = ("accelerator", "brake", "grade", "drive_mode")
 
@@ -68,9 +68,9 @@ def load_driver_scenario(path: str):
             return float(np.interp(t, tt, vv))
         req = 1 if any(u <= t < u + 0.05 for u in ups) else \
             2 if any(u <= t < u + 0.05 for u in downs) else 0
-        return {"AcceleratorPedal": at("accelerator", 0.0) / 100.0,
-                "BrakePedal": at("brake", 0.0) / 100.0, "ShiftRequest": req,
-                "DriveMode": round(at("drive_mode", 1.0)), "RoadGrade": at("grade", 0.0) / 100.0}
+        return {"AcceleratorPedal": at("accelerator", 0.0) * PERCENT,
+                "BrakePedal": at("brake", 0.0) * PERCENT, "ShiftRequest": req,
+                "DriveMode": round(at("drive_mode", 1.0)), "RoadGrade": at("grade", 0.0) * PERCENT}
     return inputs
 
 
@@ -91,7 +91,7 @@ def _paddle_node(args: argparse.Namespace):
     if not 0.0 <= args.pedal <= 100.0:
         raise ParameterError("command line", "--pedal", f"value {args.pedal} out of range "
                              "[0, 100]")
-    paddle = PaddleDriver(args.paddle == "up", args.pedal / 100.0, args.shift_rpm * RPM)
+    paddle = PaddleDriver(args.paddle == "up", args.pedal * PERCENT, args.shift_rpm * RPM)
     start = {}
 
     def make(bus, codec, e2e):

@@ -1,13 +1,18 @@
-"""Shared command-line options of the controller nodes (ecu, tcu, driver)."""
+"""What the controller commands share: the nodes' options (ecu, tcu, driver), running
+a node in real time, the shift calibration from options (tcu, shift)."""
 
 from __future__ import annotations
 
 import argparse
 
+from ecu_tcu.runner import run_realtime
+from ecu_tcu.strategies import ShiftCalibration
 from hil.bus import add_bus_kwargs_option, bus_config, open_bus
 from hil.e2e import load_e2e
 from hil.mapping import load_contract
 from hil.paths import default_e2e
+from plant.errors import ParameterError
+from plant.units import PERCENT
 
 
 def add_bus_options(p: argparse.ArgumentParser) -> None:
@@ -32,8 +37,6 @@ def open_node_bus(args: argparse.Namespace):
 def run_node(args: argparse.Namespace, make_node):
     """Open the bus, build the node with make_node(bus, codec, e2e), run it in real
     time until stopped; the bus is always shut down. Returns (node, ticks)."""
-    from ecu_tcu.runner import run_realtime
-
     bus, codec, e2e = open_node_bus(args)
     try:
         node = make_node(bus, codec, e2e)
@@ -41,3 +44,14 @@ def run_node(args: argparse.Namespace, make_node):
     finally:
         bus.shutdown()
     return node, ticks
+
+
+def calibration(args: argparse.Namespace) -> ShiftCalibration:
+    """The shift calibration, with ``--clutch-opening`` (%) if given."""
+    cal = ShiftCalibration()
+    if args.clutch_opening is not None:
+        if not 0.0 <= args.clutch_opening <= 100.0:
+            raise ParameterError("command line", "--clutch-opening",
+                                 f"value {args.clutch_opening} out of range [0, 100]")
+        cal.clutch_opening = args.clutch_opening * PERCENT
+    return cal

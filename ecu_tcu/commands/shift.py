@@ -15,32 +15,19 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
-from ecu_tcu.kpi import ShiftTrace, shift_kpis
-from ecu_tcu.strategies import PHASES, STRATEGIES, ShiftCalibration
+from ecu_tcu.commands.node_common import calibration
+from ecu_tcu.report import MS, kpi_table, kpis_of
+from ecu_tcu.strategies import STRATEGIES, ShiftCalibration
 from ecu_tcu.system import SystemResult, run_shift
 from hil.bus import add_bus_kwargs_option, bus_config
 from plant import signals as S
 from plant.errors import ParameterError
 from plant.params import load_params
-
-RPM = 30.0 / math.pi
-
-KPI_ROWS = (("shift_time_s", "shift time (acceleration hole)", 1e3, "ms"),
-            ("torque_interruption_Nms", "torque interruption", 1.0, "N*m*s"),
-            ("jerk_peak_ms3", "peak jerk", 1.0, "m/s^3"),
-            ("jerk_rms_ms3", "RMS jerk", 1.0, "m/s^3"),
-            ("vdv_ms175", "vibration dose value", 1.0, "m/s^1.75"),
-            ("slip_at_engagement_rads", "sync slip at dog engagement", RPM, "rpm"),
-            ("energy_clutch_J", "clutch energy", 1.0, "J"),
-            ("energy_sync_J", "synchronizer energy", 1.0, "J"),
-            ("driveshaft_torque_peak_Nm", "peak driveshaft torque", 1.0, "N*m"),
-            ("engine_speed_undershoot_rads", "engine speed undershoot", RPM, "rpm"),
-            ("engine_speed_overshoot_rads", "engine speed overshoot", RPM, "rpm"))
+from plant.units import DEG, PERCENT, RPM, UNITS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -67,16 +54,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def calibration(args: argparse.Namespace) -> ShiftCalibration:
-    cal = ShiftCalibration()
-    if args.clutch_opening is not None:
-        if not 0.0 <= args.clutch_opening <= 100.0:
-            raise ParameterError("command line", "--clutch-opening",
-                                 f"value {args.clutch_opening} out of range [0, 100]")
-        cal.clutch_opening = args.clutch_opening / 100.0
-    return cal
-
-
 def run(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     n = len(params.driveline.gear_ratios)
@@ -94,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     if args.realtime:
         res = _run_realtime(args, out, cal)
     else:
-        res = run_shift(args.gear_from, args.gear_to, args.strategy, args.pedal / 100.0,
+        res = run_shift(args.gear_from, args.gear_to, args.strategy, args.pedal * PERCENT,
                         params, cal, start_rpm=args.start_rpm, shift_rpm=args.shift_rpm,
                         log_path=out / "bus.log")
     kpis = kpis_of(res, args.gear_from, args.gear_to)
@@ -130,44 +107,8 @@ def _run_realtime(args: argparse.Namespace, out: Path, cal: ShiftCalibration) ->
         bus_args += ["--bus-kwargs", *(f"{k}={v}" for k, v in args.bus_kwargs)]
     opening = cal.clutch_opening if args.clutch_opening is not None else None
     return run_shift_realtime(args.gear_from, args.gear_to, out, bus_args, cfg, args.strategy,
-                              args.pedal / 100.0, opening, args.start_rpm, args.shift_rpm,
+                              args.pedal * PERCENT, opening, args.start_rpm, args.shift_rpm,
                               params_path=args.params)
-
-
-def kpis_of(res: SystemResult, gear_from: int, gear_to: int) -> dict:
-    tr = ShiftTrace(
-        t=res.t, accel=res.out("vehicle_accel"), driveshaft_torque=res.out("driveshaft_torque"),
-        engine_speed=res.out("engine_speed"), input_shaft_speed=res.out("input_shaft_speed"),
-        clutch_primary_speed=res.out("clutch_primary_speed"),
-        clutch_secondary_speed=res.out("clutch_secondary_speed"),
-        sync_slip=res.out("sync_slip"), engaged_gear=res.out("engaged_gear"),
-        energy_clutch=res.out("energy_clutch"), energy_sync=res.out("energy_sync"),
-        phase=res.phase, phase_names=PHASES, t_request=res.t_request)
-    k = shift_kpis(tr, gear_from=gear_from, gear_to=gear_to)
-    k["aborted"] = bool(res.fault)
-    if res.fault:
-        k["abort_reason"] = res.fault
-    return k
-
-
-def kpi_table(columns: dict[str, dict]) -> str:
-    names = list(columns)
-    w = max(14, *(len(n) for n in names)) + 2
-    lines = [f"{'KPI':34s}{'unit':>9s}" + "".join(f"{n:>{w}s}" for n in names)]
-    for key, label, scale, unit in KPI_ROWS:
-        row = f"{label:34s}{unit:>9s}"
-        for n in names:
-            v = columns[n].get(key, float("nan"))
-            row += f"{v * scale:>{w}.1f}" if isinstance(v, (int, float)) else f"{'-':>{w}s}"
-        lines.append(row)
-    phases = sorted({k for c in columns.values() for k in c if k.startswith("phase_")})
-    for key in phases:
-        row = f"{'  ' + key[6:-2] + ' phase':34s}{'ms':>9s}"
-        for n in names:
-            v = columns[n].get(key, float("nan"))
-            row += f"{v * 1e3:>{w}.1f}"
-        lines.append(row)
-    return "\n".join(lines)
 
 
 def write_outputs(out: Path, res: SystemResult, kpis: dict) -> None:
@@ -192,7 +133,7 @@ def plot_shift(path: Path, res: SystemResult, kpis: dict, title: str = "") -> No
     fig, ax = plt.subplots(5, 1, figsize=(10, 14), sharex=True)
     for name, label in (("engine_speed", "engine"), ("clutch_primary_speed", "clutch primary"),
                         ("clutch_secondary_speed", "clutch secondary")):
-        ax[0].plot(t, res.out(name) * RPM, lw=1, label=label)
+        ax[0].plot(t, res.out(name) / RPM, lw=1, label=label)
     ax[0].set_ylabel("speed, rpm")
     ax[0].set_title("a) speeds", loc="left", fontsize=10)
     ax[1].plot(t, res.out("engine_torque_mean"), lw=1, label="engine (cycle mean)")
@@ -200,13 +141,13 @@ def plot_shift(path: Path, res: SystemResult, kpis: dict, title: str = "") -> No
     ax[1].plot(t, res.out("emotor_torque"), lw=1, label="e-motor")
     ax[1].set_ylabel("torque, N*m")
     ax[1].set_title("b) torques", loc="left", fontsize=10)
-    ax[2].plot(t, 100 * res.ecu[:, 0], lw=1, label="throttle, %")
-    ax[2].plot(t, 100 * res.clutch_demand, lw=1, label="clutch demand, %")
-    ax[2].plot(t, np.degrees(res.ecu[:, 1]), lw=1, label="ignition retard, deg")
-    ax[2].plot(t, 100 * res.ecu[:, 3], lw=1, label="e-motor demand, %")
+    ax[2].plot(t, res.ecu[:, 0] / PERCENT, lw=1, label="throttle, %")
+    ax[2].plot(t, res.clutch_demand / PERCENT, lw=1, label="clutch demand, %")
+    ax[2].plot(t, res.ecu[:, 1] / DEG, lw=1, label="ignition retard, deg")
+    ax[2].plot(t, res.ecu[:, 3] / PERCENT, lw=1, label="e-motor demand, %")
     ax[2].set_title("c) demands", loc="left", fontsize=10)
     for r in "abcd":
-        ax[3].plot(t, 1e3 * res.out(f"fork_{r}"), lw=1, label=f"fork {r.upper()}")
+        ax[3].plot(t, res.out(f"fork_{r}") / UNITS["mm"][1], lw=1, label=f"fork {r.upper()}")
     ax[3].set_ylabel("position, mm")
     ax[3].set_title("d) shift fork positions", loc="left", fontsize=10)
     ax[4].plot(t, res.out("vehicle_accel"), lw=1, label="acceleration, m/s^2")
@@ -218,7 +159,7 @@ def plot_shift(path: Path, res: SystemResult, kpis: dict, title: str = "") -> No
         a.legend(fontsize=8, loc="upper right")
         a.axvline(res.t_request, color="grey", lw=0.8, ls=":")
     st = kpis.get("shift_time_s", float("nan"))
-    fig.suptitle(title or f"shift, shift time {st * 1e3:.0f} ms")
+    fig.suptitle(title or f"shift, shift time {st / MS:.0f} ms")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

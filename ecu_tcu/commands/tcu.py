@@ -8,7 +8,7 @@ import json
 from ecu_tcu.nodes import TcuNode
 from ecu_tcu.strategies import STRATEGIES
 from ecu_tcu.tcu import Tcu
-from ecu_tcu.commands.node_common import add_bus_options, run_node
+from ecu_tcu.commands.node_common import add_bus_options, calibration, run_node
 from plant.params import load_params
 
 
@@ -25,8 +25,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ecu_tcu.commands.shift import calibration
-
     tcu = Tcu(load_params(args.params), args.strategy, calibration(args),
               auto_shift=not args.no_auto)
     node, n = run_node(args, lambda bus, codec, e2e: TcuNode(bus, codec, e2e, tcu))

@@ -71,7 +71,7 @@ def test_shift_realtime_matches_the_lockstep_shift(tmp_path, udp_group):
     from the bus log, and a shift time within 30 ms of lockstep's (the bus adds up to
     a tick of delay per hop and the paddle falls on another tick)."""
     from ecu_tcu.system import run_shift
-    from ecu_tcu.commands.shift import kpis_of
+    from ecu_tcu.report import kpis_of
 
     out = tmp_path / "rt"
     res = subprocess.run(_cli("shift", "--from", "2", "--to", "3", "--strategy",

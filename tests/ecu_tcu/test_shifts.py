@@ -10,7 +10,7 @@ import pytest
 
 from ecu_tcu.system import run_shift, shift_speed_start
 from hil.clock import VirtualClock
-from ecu_tcu.commands.shift import kpis_of
+from ecu_tcu.report import kpis_of
 from hil.mapping import load_contract
 from hil.server import PlantServer
 from plant.params import load_params
