@@ -97,11 +97,8 @@ class ControllerNode:
             data = sender.seal(mc.encode(vals))
         else:
             data = mc.encode(vals)
-        msg = can.Message(arbitration_id=mc.frame_id, data=data, is_fd=mc.is_fd,
-                          bitrate_switch=mc.is_fd, is_extended_id=mc.is_extended,
-                          timestamp=now)
         try:
-            self.bus.send(msg, timeout=0)
+            self.bus.send(mc.frame(data, now), timeout=0)
         except can.CanError:
             self.counts["tx_dropped"] += 1
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+import can
 import cantools
 from cantools.database.can import Database, Message
 from cantools.database.conversion import (IdentityConversion, LinearConversion,
@@ -79,6 +80,14 @@ class MessageCodec:
         for (start, mask, _signed, _n, to_raw, _), v in zip(self._layout, values):
             word |= (int(to_raw(v)) & mask) << start      # & mask: two's complement
         return word.to_bytes(self.length, "little")
+
+    def frame(self, data: bytes, timestamp: float = 0.0) -> can.Message:
+        """The frame of this message carrying ``data``: the one place frames of the
+        contract are built. Identifier format and FD flag come from the DBC message
+        (``is_extended_frame``, ``is_fd``); FD frames switch bit rate."""
+        return can.Message(timestamp=timestamp, arbitration_id=self.frame_id,
+                           is_extended_id=self.is_extended, is_fd=self.is_fd,
+                           bitrate_switch=self.is_fd, data=data)
 
     def decode(self, data: bytes) -> list[float]:
         """Physical values in signal order (choices not decoded: numbers only)."""

@@ -35,8 +35,7 @@ class ContractClient:
                 data[0] ^= 0xFF
         else:
             data = bytearray(mc.encode(v))
-        return can.Message(arbitration_id=mc.frame_id, data=bytes(data), is_fd=mc.is_fd,
-                           bitrate_switch=mc.is_fd, is_extended_id=False)
+        return mc.frame(bytes(data))
 
     def send(self, name: str, **kw) -> None:
         self.bus.send(self.frame(name, **kw))

@@ -202,9 +202,7 @@ class PlantServer:
                 data = f.sender.seal(mc.encode(vals))
             else:
                 data = mc.encode(vals)
-            msg = can.Message(arbitration_id=mc.frame_id, data=data, is_fd=mc.is_fd,
-                              bitrate_switch=mc.is_fd, is_extended_id=mc.is_extended,
-                              timestamp=self._stamp(now))
+            msg = mc.frame(data, self._stamp(now))
             try:
                 self.bus.send(msg, timeout=0)
                 self.counts["tx_frames"] += 1

@@ -58,3 +58,30 @@ def test_golden_tcu_valves_frame():
     v[c.index["ClutchPositionDemand"]] = 100.0
     data = c.encode(v)
     assert data == bytes([0, 0, 0x20, 0x4E] + [0] * 16 + [0x50, 0xC3, 0, 0])
+
+
+@pytest.mark.parametrize("extended, fd", [(False, True), (True, True), (False, False),
+                                          (True, False)])
+def test_frames_take_id_format_and_fd_from_the_dbc_message(extended, fd):
+    from cantools.database.can import Message, Signal
+
+    sig = Signal("X", start=0, length=8)
+    mc = MessageCodec(Message(frame_id=0x1ABCDE if extended else 0x123, name="M",
+                              length=8, signals=[sig], is_extended_frame=extended,
+                              is_fd=fd))
+    msg = mc.frame(bytes(8), timestamp=1.5)
+    assert (msg.arbitration_id, msg.is_extended_id, msg.is_fd, msg.bitrate_switch,
+            msg.timestamp, bytes(msg.data)) == (mc.frame_id, extended, fd, fd, 1.5, bytes(8))
+
+
+def test_the_client_builds_its_frames_like_the_server():
+    from hil.node import ContractClient
+
+    class NoBus:
+        pass
+
+    client = ContractClient(NoBus(), CONTRACT)
+    for c in CODECS:
+        msg = client.frame(c.name)
+        assert (msg.arbitration_id, msg.is_extended_id, msg.is_fd) == \
+            (c.frame_id, c.is_extended, c.is_fd), c.name
