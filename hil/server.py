@@ -30,7 +30,7 @@ from hil.clock import RealTimeClock, VirtualClock, freeze_gc
 from hil.e2e import E2ESender
 from hil.errors import ServerAbort
 from hil.mapping import SERVER_COUNTERS, Contract, TxBinding
-from hil.supervision import FrameScreen, MessageSupervisor
+from hil.supervision import TIMEOUT_FACTOR, FrameScreen, MessageSupervisor
 from plant import signals as S
 from plant.plant import Plant
 
@@ -45,7 +45,7 @@ class ServerConfig:
     max_catchup: int = 5                # ticks run back-to-back to catch up, then skip
     rx_per_tick: int = 64               # frames processed per tick
     rx_discard_limit: int = 1024        # further pending frames dropped per tick (counted)
-    timeout_factor: float = 3.0
+    timeout_factor: float = TIMEOUT_FACTOR
 
 
 class _TxFrame:

@@ -27,7 +27,7 @@ import can
 from hil.e2e import E2EReceiver, E2EStatus
 from hil.mapping import RxBinding
 
-TIMEOUT_FACTOR = 3
+TIMEOUT_FACTOR = 3          # cycle times without a good frame: timed out (plant and nodes)
 INVALID_AFTER = 5
 RECOVER_AFTER = 2
 
