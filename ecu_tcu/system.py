@@ -23,10 +23,8 @@ from ecu_tcu.nodes import DriverNode, EcuNode, TcuNode
 from ecu_tcu.strategies import PHASES, ShiftCalibration
 from ecu_tcu.tcu import Tcu
 from hil.clock import VirtualClock
-from hil.e2e import load_e2e
 from hil.lockstep_bus import LockstepVirtualBus
 from hil.mapping import load_contract
-from hil.paths import default_e2e
 from hil.server import PlantServer
 from plant import signals as S
 from plant.params import PlantParams, load_params
@@ -80,7 +78,7 @@ def run_shift(gear_from: int, gear_to: int, strategy: str = "conventional",
     plant.initialize(OperatingPoint(gear=gear_from, vehicle_speed=v0, throttle=pedal))
     contract = load_contract()
     db_codec = contract.codec
-    e2e = load_e2e(default_e2e(), db_codec.db)
+    e2e = contract.e2e
     channel = f"system-{next(_channels)}"
     buses = [LockstepVirtualBus(channel=channel, rx_queue_size=20000) for _ in range(4)]
     recorder = None

@@ -27,6 +27,7 @@ import numpy as np
 
 from ecu_tcu.system import SystemResult, shift_speed_start
 from hil.bus import open_bus
+from hil.codec import DbcCodec
 from hil.errors import HilError
 from hil.mapping import load_contract
 from hil.plant_trace import load_trace
@@ -58,6 +59,7 @@ def run_shift_realtime(gear_from: int, gear_to: int, out: Path, bus_args: list[s
                 str(out / "tcu.json")]
     if clutch_opening is not None:
         tcu_args += ["--clutch-opening", str(100.0 * clutch_opening)]
+    codec = load_contract().codec
     probe = open_bus(**probe_config)          # a bad bus configuration stops us here
     nodes: list[subprocess.Popen] = []
     server = None
@@ -67,7 +69,7 @@ def run_shift_realtime(gear_from: int, gear_to: int, out: Path, bus_args: list[s
                  _start(["driver", *common, "--paddle", "up" if gear_to > gear_from else "down",
                          "--pedal", str(100.0 * pedal), "--shift-rpm", str(shift_rpm)], out)]
         try:
-            _wait_for(NODES, probe, nodes)
+            _wait_for(NODES, probe, nodes, codec)
         finally:
             probe.shutdown()
         start = time.perf_counter()
@@ -83,7 +85,7 @@ def run_shift_realtime(gear_from: int, gear_to: int, out: Path, bus_args: list[s
         wall = time.perf_counter() - start
         for p in nodes + ([server] if server else []):
             _stop(p)
-    return _result(out, wall, params.plant.tick)
+    return _result(out, wall, params.plant.tick, codec)
 
 
 def _start(args: list[str], out: Path) -> subprocess.Popen:
@@ -114,9 +116,9 @@ def _stop(p: subprocess.Popen) -> None:
             p.wait()
 
 
-def _wait_for(names: tuple[str, ...], probe: can.BusABC, procs: list[subprocess.Popen]) -> None:
+def _wait_for(names: tuple[str, ...], probe: can.BusABC, procs: list[subprocess.Popen],
+              codec: DbcCodec) -> None:
     """Until a frame of each message was seen on the bus (or a node died)."""
-    codec = load_contract().codec
     want = {codec.by_name[n].frame_id for n in names}
     deadline = time.monotonic() + START_TIMEOUT
     while want:
@@ -131,13 +133,13 @@ def _wait_for(names: tuple[str, ...], probe: can.BusABC, procs: list[subprocess.
             want.discard(msg.arbitration_id)
 
 
-def _result(out: Path, wall: float, tick: float) -> SystemResult:
+def _result(out: Path, wall: float, tick: float, codec: DbcCodec) -> SystemResult:
     tr = load_trace(out / "trace.npz")
     if len(tr["wall"]) < 2:
         raise WallClockRunError(f"{out / 'trace.npz'}: the plant ran {len(tr['wall'])} ticks")
     inputs = {str(n): tr["inputs"][:, i] for i, n in enumerate(tr["input_names"])}
     t = np.arange(len(tr["wall"])) * tick          # tick start, as in lockstep results
-    phase, t_request = _from_log(out / "bus.log", tr["wall"], t)
+    phase, t_request = _from_log(out / "bus.log", tr["wall"], t, codec)
     tcu = json.loads((out / "tcu.json").read_text()) if (out / "tcu.json").exists() else {}
     server = json.loads((out / "server.json").read_text())
     return SystemResult(t=t, outputs=tr["outputs"], phase=phase,
@@ -147,9 +149,9 @@ def _result(out: Path, wall: float, tick: float) -> SystemResult:
                         t_request=t_request, wall_time=wall, server_summary=server)
 
 
-def _from_log(log: Path, wall: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, float]:
+def _from_log(log: Path, wall: np.ndarray, t: np.ndarray,
+              codec: DbcCodec) -> tuple[np.ndarray, float]:
     """TCU phase per tick and the paddle time (plant time), from the bus log."""
-    codec = load_contract().codec
     valves, driver = codec.by_name["TCU_Valves"], codec.by_name["DRIVER_Inputs"]
     i_phase = valves.index["ShiftPhase"]
     i_req = driver.index["ShiftRequest"]

@@ -19,9 +19,10 @@ from pathlib import Path
 
 from cantools.database.can import Database
 
-from hil.codec import DbcCodec, MessageCodec
-from hil.e2e import E2EConfig
+from hil.codec import DbcCodec, MessageCodec, load_dbc
+from hil.e2e import E2EConfig, load_e2e
 from hil.errors import ConfigError
+from hil.paths import default_dbc, e2e_sidecar
 from plant import signals as S
 from plant.params import parse_toml, read_text_file
 from plant.units import UNITS
@@ -65,6 +66,9 @@ class Contract:
     tx: list[TxBinding]
     fixed: dict[int, float] = field(default_factory=dict)    # plant input -> SI value
     source: str = ""
+    # the E2E sidecar, every message it protects (controllers' frames to each other
+    # too): loaded once, here, for the server and the nodes alike
+    e2e: dict[str, E2EConfig] = field(default_factory=dict)
 
     @property
     def tx_ids(self) -> set[tuple[int, bool]]:
@@ -95,7 +99,7 @@ def build_contract(db: Database, e2e: dict[str, E2EConfig], mapping: dict, src: 
     tx = _tx_bindings(codec, e2e, mapping.get("outputs", {}), tick, problems)
     if problems:
         raise ConfigError(src, problems)
-    return Contract(codec=codec, rx=rx, tx=tx, fixed=fixed, source=src)
+    return Contract(codec=codec, rx=rx, tx=tx, fixed=fixed, source=src, e2e=dict(e2e))
 
 
 def _fixed(table: dict, problems: list[str]) -> dict[int, float]:
@@ -271,12 +275,8 @@ def load_contract(dbc: str | Path | None = None, mapping: str | Path | None = No
     """DBC (default: the shipped one), its E2E sidecar and a mapping, compiled.
 
     The sidecar defaults to ``<dbc stem>.e2e.toml`` next to the DBC; without one the
-    frames are used unprotected.
+    frames are used unprotected. The sidecar's configs travel in ``Contract.e2e``.
     """
-    from hil.codec import load_dbc
-    from hil.e2e import load_e2e
-    from hil.paths import default_dbc, e2e_sidecar
-
     dbc_path = Path(dbc) if dbc else default_dbc()
     db = load_dbc(dbc_path)
     side = Path(e2e) if e2e else e2e_sidecar(dbc_path)

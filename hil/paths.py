@@ -31,7 +31,3 @@ def e2e_sidecar(dbc: str | Path) -> Path:
     p = Path(dbc)
     return p.with_name(p.stem + ".e2e.toml")
 
-
-def default_e2e() -> Path:
-    """The E2E profile 2 sidecar of the shipped DBC, ``dbc/powertrain.e2e.toml``."""
-    return e2e_sidecar(default_dbc())

@@ -8,9 +8,7 @@ import argparse
 from ecu_tcu.runner import run_realtime
 from ecu_tcu.strategies import ShiftCalibration
 from hil.bus import add_bus_kwargs_option, bus_config, open_bus
-from hil.e2e import load_e2e
 from hil.mapping import load_contract
-from hil.paths import default_e2e
 from plant.errors import ParameterError
 from plant.units import PERCENT
 
@@ -28,10 +26,9 @@ def add_bus_options(p: argparse.ArgumentParser) -> None:
 def open_node_bus(args: argparse.Namespace):
     """(bus, DBC codec, E2E configs) for a node."""
     contract = load_contract()
-    e2e = load_e2e(default_e2e(), contract.codec.db)
     bus = open_bus(**bus_config(args.interface, args.channel, args.fd,
                                 extra=dict(args.bus_kwargs)))
-    return bus, contract.codec, e2e
+    return bus, contract.codec, contract.e2e
 
 
 def run_node(args: argparse.Namespace, make_node):

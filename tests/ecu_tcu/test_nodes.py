@@ -7,9 +7,8 @@ import itertools
 import can
 
 from ecu_tcu.nodes import DriverNode
-from hil.e2e import E2EReceiver, E2EStatus, load_e2e
+from hil.e2e import E2EReceiver, E2EStatus
 from hil.mapping import load_contract
-from hil.paths import default_e2e
 
 _channels = itertools.count()
 
@@ -22,8 +21,8 @@ def _pedal(_t: float) -> dict[str, float]:
 def test_driver_drains_its_queue_so_senders_never_drop_frames_to_it():
     """A node that listens to nothing still empties its receive queue: with a 5-frame
     queue, 100 ticks of a 1 ms sender would otherwise fail from the 6th frame on."""
-    codec = load_contract().codec
-    e2e = load_e2e(default_e2e(), codec.db)
+    contract = load_contract()
+    codec, e2e = contract.codec, contract.e2e
     ch = f"nodes-{next(_channels)}"
     driver_bus = can.Bus(interface="virtual", channel=ch, rx_queue_size=5)
     other = can.Bus(interface="virtual", channel=ch, rx_queue_size=1000)

@@ -37,7 +37,7 @@ def db():
 
 @pytest.fixture(scope="module")
 def e2e():
-    with open(paths.default_e2e(), "rb") as fh:
+    with open(paths.e2e_sidecar(paths.default_dbc()), "rb") as fh:
         return tomllib.load(fh)
 
 
@@ -45,8 +45,9 @@ def test_default_paths_point_at_the_repository_dbc_folder():
     assert paths.default_dbc().name == "powertrain.dbc"
     assert paths.default_dbc().parent.name == "dbc"
     assert paths.default_dbc().is_file()
-    assert paths.default_e2e() == paths.default_dbc().with_name("powertrain.e2e.toml")
-    assert paths.default_e2e().is_file()
+    sidecar = paths.e2e_sidecar(paths.default_dbc())
+    assert sidecar == paths.default_dbc().with_name("powertrain.e2e.toml")
+    assert sidecar.is_file()
 
 
 def test_loads_with_cantools_strict(db):

@@ -8,10 +8,10 @@ from hil.codec import load_dbc
 from hil.e2e import load_e2e
 from hil.errors import ConfigError
 from hil.mapping import build_contract, load_mapping_file
-from hil.paths import default_dbc, default_e2e
+from hil.paths import default_dbc, e2e_sidecar
 
 DB = load_dbc(default_dbc())
-E2E = load_e2e(default_e2e(), DB)
+E2E = load_e2e(e2e_sidecar(default_dbc()), DB)
 
 
 def _mapping(edit):
@@ -68,3 +68,15 @@ def test_failsafe_outside_dbc_range_is_reported():
         build_contract(DB, E2E, _mapping(edit), "m.toml")
     assert info.value.problems == ["failsafe.throttle: value 150.0 outside the DBC range "
                                    "[0, 100] of ECU_Control.ThrottleDemand"]
+
+
+def test_the_contract_carries_the_whole_e2e_sidecar():
+    """Loaded once with the contract, for the server and the nodes: also the messages
+    the plant neither sends nor receives (the TCU's torque request to the ECU)."""
+    from hil.mapping import load_contract
+
+    contract = load_contract()
+    assert contract.e2e == E2E
+    assert "TCU_TorqueRequest" in contract.e2e
+    assert all(b.e2e is contract.e2e[b.codec.name] for b in contract.rx.values()
+               if b.e2e is not None)
