@@ -7,7 +7,11 @@ inherit the matching built-in, ``raise ... from err``)::
      +-- CalibrationError       (also ValueError) a controller calibration or
      |                          construction value out of range
      +-- TraceError             (also ValueError) a shift trace the KPIs cannot judge
-                                (wrong shape, sampling, missing signals)
+     |                          (wrong shape, sampling, missing signals)
+     +-- WallClockRunError      (also RuntimeError) a node process of a wall-clock run
+                                failed or did not come up
+
+Errors of the bus side (opening a bus, the contract) stay :mod:`hil.errors`.
 """
 
 from __future__ import annotations
@@ -23,3 +27,7 @@ class CalibrationError(ControllerError, ValueError):
 
 class TraceError(ControllerError, ValueError):
     """A trace handed to the shift KPIs cannot be judged; the message says why."""
+
+
+class WallClockRunError(ControllerError, RuntimeError):
+    """A node process of a wall-clock run failed or did not come up."""

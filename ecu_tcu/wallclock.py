@@ -25,10 +25,10 @@ from pathlib import Path
 import can
 import numpy as np
 
+from ecu_tcu.errors import WallClockRunError
 from ecu_tcu.system import SystemResult, shift_speed_start
 from hil.bus import open_bus
 from hil.codec import DbcCodec
-from hil.errors import HilError
 from hil.mapping import load_contract
 from hil.plant_trace import load_trace
 from plant.params import load_params
@@ -37,10 +37,6 @@ from plant.units import UNITS
 START_TIMEOUT = 60.0        # s for the nodes' start-up (imports, JIT cache)
 NODES = ("ECU_Control", "TCU_Valves", "DRIVER_Inputs")   # a frame of each: all are up
 ECU_COLUMNS = ("throttle", "ignition_retard", "ignition_cut", "emotor_demand")
-
-
-class WallClockRunError(HilError, RuntimeError):
-    """A node process failed or did not come up."""
 
 
 def run_shift_realtime(gear_from: int, gear_to: int, out: Path, bus_args: list[str],

@@ -17,15 +17,11 @@ from typing import Any
 import can
 from can.util import cast_from_string
 
-from hil.errors import HilError
+from hil.errors import BusOpenError
 
 log = logging.getLogger(__name__)
 
 VIRTUAL_RX_QUEUE = 10000    # frames; python-can's virtual default is unbounded
-
-
-class BusOpenError(HilError, OSError):
-    """The bus could not be opened."""
 
 
 def bus_config(interface: str | None, channel: str | None, fd: bool,

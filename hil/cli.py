@@ -8,8 +8,21 @@ pyproject.toml), each entry ``name = "package.module"``, each module with
 so hil never imports a package that adds commands. A command whose module cannot be
 loaded stays listed; running it reports why (:class:`hil.errors.CommandLoadError`).
 
-A command module may name the error roots of its package in ``ERRORS`` (a tuple of
-exception classes); those are reported like hil's and the plant's own errors.
+Errors and exit codes, one rule for every command (README.md, "Exit codes"):
+
+* 0: done;
+* 1: the run itself failed: an error of the package hierarchies that is also a
+  ``RuntimeError`` (the server gave up: :class:`hil.errors.ServerAbort`; a node
+  process of a wall-clock run failed), or the command says so (a shift aborted,
+  vcan-setup could not set the interface up);
+* 2: bad input, nothing was run: a usage error, a parameter file, a DBC, mapping
+  or sidecar, a bus that cannot be opened, a command that cannot be loaded (the
+  hierarchies' ``ValueError``, ``OSError`` and ``ImportError`` branches), and
+  argparse's own usage errors.
+
+The message is ``amt-hil COMMAND: error: ...`` on stderr, never a traceback. Caught
+are :mod:`plant.errors` and :mod:`hil.errors`, and the error roots a command module
+names in ``ERRORS`` (ecu_tcu's commands: :class:`ecu_tcu.errors.ControllerError`).
 """
 
 from __future__ import annotations
@@ -24,6 +37,15 @@ from hil.errors import CommandLoadError, HilError
 from plant.errors import PlantError
 
 GROUP = "amt_hil.commands"
+
+EXIT_OK = 0
+EXIT_RUN_FAILED = 1
+EXIT_BAD_INPUT = 2
+
+
+def exit_code(err: BaseException) -> int:
+    """The exit code of a command stopped by ``err`` (module docstring)."""
+    return EXIT_RUN_FAILED if isinstance(err, RuntimeError) else EXIT_BAD_INPUT
 
 
 def command_entry_points() -> list[EntryPoint]:
@@ -84,10 +106,10 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=(logging.WARNING, logging.INFO, logging.DEBUG)[min(2, args.verbose)],
                         format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.func(args) or 0)
+        return int(args.func(args) or EXIT_OK)
     except (PlantError, HilError, *args.errors) as err:
         print(f"amt-hil {args.command}: error: {err}", file=sys.stderr)
-        return 2
+        return exit_code(err)
 
 
 if __name__ == "__main__":

@@ -4,13 +4,17 @@ Hierarchy (after python-can's ``can.exceptions``: a root, subclasses that also
 inherit the matching built-in, ``raise ... from err``)::
 
     HilError                    root of everything hil raises
+     +-- UsageError             (also ValueError) a bad command-line value
      +-- ConfigError            (also ValueError) DBC, mapping or sidecar problems;
      |                          carries every problem found, not just the first
+     +-- BusOpenError           (also OSError) the CAN bus could not be opened
      +-- CommandLoadError       (also ImportError) a registered command cannot be loaded
      +-- ServerAbort            (also RuntimeError) the real-time loop gave up
                                 (more overruns than --max-overruns)
 
-Parameter-file problems stay :class:`plant.errors.ParameterError`.
+Parameter-file problems stay :class:`plant.errors.ParameterError`. The command line
+turns errors into exit codes by the built-in they inherit (:func:`hil.cli.exit_code`):
+a RuntimeError means the run failed (1), anything else bad input (2).
 """
 
 from __future__ import annotations
@@ -18,6 +22,15 @@ from __future__ import annotations
 
 class HilError(Exception):
     """Root of all errors raised by :mod:`hil`."""
+
+
+class UsageError(HilError, ValueError):
+    """A command-line value is not allowed; names the option and the problem."""
+
+    def __init__(self, option: str, problem: str) -> None:
+        self.option = option
+        self.problem = problem
+        super().__init__(f"command line: {option}: {problem}")
 
 
 class ConfigError(HilError, ValueError):
@@ -28,6 +41,10 @@ class ConfigError(HilError, ValueError):
         self.problems = list(problems)
         lines = "\n  ".join(self.problems)
         super().__init__(f"{source}: {len(self.problems)} problem(s):\n  {lines}")
+
+
+class BusOpenError(HilError, OSError):
+    """The bus could not be opened (interface, channel or its options)."""
 
 
 class CommandLoadError(HilError, ImportError):

@@ -14,12 +14,15 @@ import csv
 import json
 from pathlib import Path
 
+from ecu_tcu.errors import ControllerError
+from ecu_tcu.report import KPI_ROWS, MS, kpi_table, kpis_of
 from ecu_tcu.strategies import ShiftCalibration
 from ecu_tcu.system import run_shift
-from ecu_tcu.report import KPI_ROWS, MS, kpi_table, kpis_of
-from plant.errors import ParameterError
+from hil.errors import UsageError
 from plant.params import load_params
 from plant.units import PERCENT, RPM
+
+ERRORS = (ControllerError,)     # reported by hil.cli like its own errors
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,10 +42,10 @@ def _openings(text: str) -> list[float]:
     try:
         vals = [float(x) for x in text.split(",") if x.strip()]
     except ValueError as err:
-        raise ParameterError("command line", "--openings", f"{text!r} is not a list of "
-                             "percentages") from err
+        raise UsageError("--openings", f"{text!r} is not a list of "
+                         "percentages") from err
     if not vals or any(not 0 <= v <= 100 for v in vals):
-        raise ParameterError("command line", "--openings", "values must lie in [0, 100]")
+        raise UsageError("--openings", "values must lie in [0, 100]")
     return vals
 
 

@@ -15,14 +15,18 @@ import argparse
 
 import numpy as np
 
-from ecu_tcu.driver import PaddleDriver
-from ecu_tcu.nodes import DriverNode
 from ecu_tcu.commands.node_common import add_bus_options, run_node
+from ecu_tcu.driver import PaddleDriver
+from ecu_tcu.errors import ControllerError
+from ecu_tcu.nodes import DriverNode
+from hil.errors import UsageError
 from plant.errors import ParameterError
 from plant.params import parse_toml, read_text_file
 from plant.units import PERCENT, RPM
 
 TABLES = ("accelerator", "brake", "grade", "drive_mode")
+
+ERRORS = (ControllerError,)     # reported by hil.cli like its own errors
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -76,8 +80,8 @@ def load_driver_scenario(path: str):
 
 def run(args: argparse.Namespace) -> int:
     if (args.scenario is None) == (args.paddle is None):
-        raise ParameterError("command line", "scenario", "give a scenario file or --paddle, "
-                             "not both")
+        raise UsageError("scenario", "give a scenario file or --paddle, "
+                         "not both")
     if args.scenario is not None:
         inputs = load_driver_scenario(args.scenario)
         node, n = run_node(args, lambda bus, codec, e2e: DriverNode(bus, codec, e2e, inputs))
@@ -89,8 +93,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _paddle_node(args: argparse.Namespace):
     if not 0.0 <= args.pedal <= 100.0:
-        raise ParameterError("command line", "--pedal", f"value {args.pedal} out of range "
-                             "[0, 100]")
+        raise UsageError("--pedal", f"value {args.pedal} out of range "
+                         "[0, 100]")
     paddle = PaddleDriver(args.paddle == "up", args.pedal * PERCENT, args.shift_rpm * RPM)
     start = {}
 

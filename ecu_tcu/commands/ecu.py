@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 
-from ecu_tcu.ecu import Ecu
-from ecu_tcu.nodes import EcuNode
 from ecu_tcu.commands.node_common import add_bus_options, run_node
+from ecu_tcu.ecu import Ecu
+from ecu_tcu.errors import ControllerError
+from ecu_tcu.nodes import EcuNode
 from plant.params import load_params
+
+ERRORS = (ControllerError,)     # reported by hil.cli like its own errors
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -8,8 +8,8 @@ import argparse
 from ecu_tcu.runner import run_realtime
 from ecu_tcu.strategies import ShiftCalibration
 from hil.bus import add_bus_kwargs_option, bus_config, open_bus
+from hil.errors import UsageError
 from hil.mapping import load_contract
-from plant.errors import ParameterError
 from plant.units import PERCENT
 
 
@@ -48,7 +48,7 @@ def calibration(args: argparse.Namespace) -> ShiftCalibration:
     cal = ShiftCalibration()
     if args.clutch_opening is not None:
         if not 0.0 <= args.clutch_opening <= 100.0:
-            raise ParameterError("command line", "--clutch-opening",
-                                 f"value {args.clutch_opening} out of range [0, 100]")
+            raise UsageError("--clutch-opening",
+                             f"value {args.clutch_opening} out of range [0, 100]")
         cal.clutch_opening = args.clutch_opening * PERCENT
     return cal

@@ -20,14 +20,17 @@ from pathlib import Path
 import numpy as np
 
 from ecu_tcu.commands.node_common import calibration
+from ecu_tcu.errors import ControllerError
 from ecu_tcu.report import MS, kpi_table, kpis_of
 from ecu_tcu.strategies import STRATEGIES, ShiftCalibration
 from ecu_tcu.system import SystemResult, run_shift
 from hil.bus import add_bus_kwargs_option, bus_config
+from hil.errors import UsageError
 from plant import signals as S
-from plant.errors import ParameterError
 from plant.params import load_params
 from plant.units import DEG, PERCENT, RPM, UNITS
+
+ERRORS = (ControllerError,)     # reported by hil.cli like its own errors
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -59,15 +62,15 @@ def run(args: argparse.Namespace) -> int:
     n = len(params.driveline.gear_ratios)
     for name, g in (("--from", args.gear_from), ("--to", args.gear_to)):
         if not 1 <= g <= n:
-            raise ParameterError("command line", name, f"gear {g} not in 1..{n}")
+            raise UsageError(name, f"gear {g} not in 1..{n}")
     if abs(args.gear_to - args.gear_from) != 1:
-        raise ParameterError("command line", "--to", "shifts go one gear up or down")
+        raise UsageError("--to", "shifts go one gear up or down")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cal = calibration(args)
     if not args.realtime and (args.interface or args.channel or args.bus_kwargs):
-        raise ParameterError("command line", "--interface", "a bus is only used with "
-                             "--realtime (without it the nodes run in lockstep in-process)")
+        raise UsageError("--interface", "a bus is only used with "
+                         "--realtime (without it the nodes run in lockstep in-process)")
     if args.realtime:
         res = _run_realtime(args, out, cal)
     else:
@@ -98,9 +101,9 @@ def _run_realtime(args: argparse.Namespace, out: Path, cal: ShiftCalibration) ->
 
     cfg = bus_config(args.interface, args.channel, True, extra=dict(args.bus_kwargs))
     if cfg.get("interface") == "virtual":
-        raise ParameterError("command line", "--interface", "virtual is in-process only; "
-                             "--realtime needs a bus between processes (udp_multicast, "
-                             "socketcan, ...)")
+        raise UsageError("--interface", "virtual is in-process only; "
+                         "--realtime needs a bus between processes (udp_multicast, "
+                         "socketcan, ...)")
     bus_args = [a for k in ("interface", "channel") if args.__dict__[k]
                 for a in (f"--{k}", args.__dict__[k])]
     if args.bus_kwargs:

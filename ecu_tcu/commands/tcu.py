@@ -5,11 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 
+from ecu_tcu.commands.node_common import add_bus_options, calibration, run_node
+from ecu_tcu.errors import ControllerError
 from ecu_tcu.nodes import TcuNode
 from ecu_tcu.strategies import STRATEGIES
 from ecu_tcu.tcu import Tcu
-from ecu_tcu.commands.node_common import add_bus_options, calibration, run_node
 from plant.params import load_params
+
+ERRORS = (ControllerError,)     # reported by hil.cli like its own errors
 
 
 def register(sub: argparse._SubParsersAction) -> None:

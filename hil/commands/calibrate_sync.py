@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
 
+from hil.errors import UsageError
 from plant.errors import ParameterError
 from plant.params import DEFAULT_PARAMS, parse_params
 from plant.sync_calibration import SIGNIFICANT_DIGITS, CalibrationResult, calibrate
@@ -51,7 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     tol = args.tolerance_ms
     if not (math.isfinite(tol) and tol > 0):
-        raise ParameterError("command line", "--tolerance-ms", f"value {tol} must be > 0")
+        raise UsageError("--tolerance-ms", f"value {tol} must be > 0")
     text, src = _read_text(args.params)
     params = parse_params(text, src)
     result = calibrate(params, tolerance=tol * 1e-3)
@@ -83,8 +84,8 @@ def _write_text(path: str, text: str) -> None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_bytes(text.encode("utf-8"))
     except OSError as err:
-        raise ParameterError("command line", "--out", f"{path} cannot be written: "
-                             f"{err}") from err
+        raise UsageError("--out", f"{path} cannot be written: "
+                         f"{err}") from err
 
 
 def _check_rewrite(old: str, new: str, result: CalibrationResult, out: str) -> None:

@@ -22,6 +22,7 @@ from pathlib import Path
 import cantools
 
 from hil import busload, paths
+from hil.errors import UsageError
 from plant.errors import ParameterError
 from plant.params import parse_toml, read_text_file
 
@@ -46,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     for key, value in (("--nominal-bitrate", args.nominal_bitrate),
                        ("--data-bitrate", args.data_bitrate)):
         if value is not None and not (math.isfinite(value) and value > 0):
-            raise ParameterError("command line", key, f"value {value:g} must be > 0 bit/s")
+            raise UsageError(key, f"value {value:g} must be > 0 bit/s")
     path = Path(args.dbc) if args.dbc is not None else paths.default_dbc()
     db = load_dbc(path)
     e2e_path = paths.e2e_sidecar(path)

@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.errors import UsageError
 from plant import engine as E
 from plant.dyno import EngineCommand, Trace, fixed_speed_cycle, inertia_run, throttle_step
-from plant.errors import ParameterError
 from plant.params import load_params
 from plant.units import DEG, RPM
 
@@ -62,8 +62,8 @@ def _command(args: argparse.Namespace, throttle_pct: float) -> EngineCommand:
                          ("eturbo", 0, 100), ("wastegate", 0, 100), ("cut", 0, 12)):
         v = getattr(args, name)
         if not (math.isfinite(v) and lo <= v <= hi):
-            raise ParameterError("command line", f"--{name}", f"value {v} out of range "
-                                 f"[{lo}, {hi}]")
+            raise UsageError(f"--{name}", f"value {v} out of range "
+                             f"[{lo}, {hi}]")
     return EngineCommand(throttle=throttle_pct / 100.0, retard=args.retard * DEG,
                          cut=args.cut, em_demand=args.emotor / 100.0,
                          eturbo=args.eturbo / 100.0, wastegate=args.wastegate / 100.0)
@@ -72,16 +72,16 @@ def _command(args: argparse.Namespace, throttle_pct: float) -> EngineCommand:
 def run(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     if not (math.isfinite(args.speed) and 0 < args.speed <= 10000):
-        raise ParameterError("command line", "--speed", f"value {args.speed} rpm out of "
-                             "range (0, 10000]")
+        raise UsageError("--speed", f"value {args.speed} rpm out of "
+                         "range (0, 10000]")
     omega = args.speed * RPM
     if args.step is not None:
         return _run_step(args, params, omega)
     cmd = _command(args, args.throttle)
     if args.inertia is not None:
         if not (math.isfinite(args.inertia) and args.inertia >= 0):
-            raise ParameterError("command line", "--inertia", f"value {args.inertia} must "
-                                 "be >= 0 kg*m^2")
+            raise UsageError("--inertia", f"value {args.inertia} must "
+                             "be >= 0 kg*m^2")
         trace = inertia_run(params, omega, cmd, args.inertia, args.duration or 3.0)
         _write_time_csv(args.out, trace, {})
         if args.plot:
@@ -247,8 +247,8 @@ def _run_step(args: argparse.Namespace, params, omega: float) -> int:
     try:
         lo, hi = (float(v) for v in args.step.split(":"))
     except ValueError as err:
-        raise ParameterError("command line", "--step", f"{args.step!r} is not FROM:TO in "
-                             "percent, e.g. 5:100") from err
+        raise UsageError("--step", f"{args.step!r} is not FROM:TO in "
+                         "percent, e.g. 5:100") from err
     before = _command(args, lo)
     after = _command(args, hi)
     duration = args.duration or 4.0

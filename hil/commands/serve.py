@@ -98,12 +98,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"serving on {bus.channel_info} ({'lockstep' if args.lockstep else 'real time'}),"
           f" {len(contract.rx)} messages in, {len(contract.tx)} out; Ctrl-C to stop",
           file=sys.stderr, flush=True)
-    code = 0
+    failure = None
     try:
         server.run(args.duration)
-    except HilError as err:
-        print(f"amt-hil serve: {err}", file=sys.stderr)
-        code = 3
+    except HilError as err:         # the server gave up: the log and summary still count
+        failure = err
     finally:
         if recorder is not None:
             recorder.close()
@@ -115,4 +114,6 @@ def run(args: argparse.Namespace) -> int:
     if args.summary_json:
         with open(args.summary_json, "w", encoding="utf-8") as fh:
             json.dump(summary, fh, indent=2)
-    return code
+    if failure is not None:
+        raise failure               # reported and mapped to its exit code by hil.cli
+    return 0

@@ -26,7 +26,8 @@ import subprocess
 import sys
 from dataclasses import dataclass
 
-from plant.errors import ParameterError
+from hil.errors import UsageError
+
 
 #: seconds one ``ip`` call may take before it is killed
 IP_TIMEOUT_S = 5.0
@@ -58,8 +59,8 @@ def manual_commands(channel: str, fd: bool) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     channel = args.channel
     if not _IFNAME.fullmatch(channel) or channel in (".", ".."):
-        raise ParameterError("command line", "CHANNEL", f"{channel!r} is not a network "
-                             "interface name (1-15 letters, digits, '_', '.', '-')")
+        raise UsageError("CHANNEL", f"{channel!r} is not a network "
+                         "interface name (1-15 letters, digits, '_', '.', '-')")
     euid = os.geteuid()
     if euid != 0:
         return _manual(channel, args.fd, f"not running as root (effective uid {euid})")

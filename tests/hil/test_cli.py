@@ -45,3 +45,90 @@ def test_a_broken_plugin_is_reported_when_run_and_the_others_still_work(monkeypa
                                        f"loaded from {value} ({why})\n")
     assert cli.main(["dbc-info", "--nominal-bitrate", "0"]) == 2   # the others still run
     assert "--nominal-bitrate: value 0 must be > 0" in capsys.readouterr().err
+
+
+# --- exit codes: one rule for every command ----------------------------------------
+
+FAKE = '''
+from ecu_tcu import errors as C
+from hil import errors as H
+from plant import errors as P
+
+ERRORS = (C.ControllerError,)
+RAISE = {
+    "usage": lambda: H.UsageError("--x", "bad"),
+    "config": lambda: H.ConfigError("f.dbc", ["one"]),
+    "bus": lambda: H.BusOpenError("cannot open the CAN bus"),
+    "params": lambda: P.ParameterError("p.toml", "a.b", "out of range"),
+    "calibration": lambda: C.CalibrationError("kp < 0"),
+    "abort": lambda: H.ServerAbort("3 overruns"),
+    "node": lambda: C.WallClockRunError("tcu exited"),
+    "state": lambda: P.PlantStateError("not initialized"),
+    "bug": lambda: KeyError("a bug"),
+}
+
+
+def register(sub):
+    p = sub.add_parser("fake")
+    p.add_argument("kind")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    if args.kind.isdigit():
+        return int(args.kind)               # what the command itself returns
+    raise RAISE[args.kind]()
+'''
+
+
+@pytest.fixture
+def fake_command(monkeypatch, tmp_path):
+    (tmp_path / "amt_hil_fake_command.py").write_text(FAKE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    _with(monkeypatch, EntryPoint(name="fake", value="amt_hil_fake_command", group=cli.GROUP))
+
+
+@pytest.mark.parametrize("kind, code", [
+    ("0", 0), ("1", 1),
+    ("usage", 2), ("config", 2), ("bus", 2), ("params", 2), ("calibration", 2),
+    ("abort", 1), ("node", 1), ("state", 1)])
+def test_exit_codes(fake_command, capsys, kind, code):
+    assert cli.main(["fake", kind]) == code
+    err = capsys.readouterr().err
+    if kind.isdigit():
+        assert err == ""
+    else:
+        assert err.startswith("amt-hil fake: error: ")
+
+
+def test_the_message_is_the_errors_text(fake_command, capsys):
+    cli.main(["fake", "usage"])
+    assert capsys.readouterr().err == "amt-hil fake: error: command line: --x: bad\n"
+
+
+def test_a_bug_is_not_hidden(fake_command):
+    with pytest.raises(KeyError):
+        cli.main(["fake", "bug"])
+
+
+def test_argparse_usage_errors_exit_2_too(capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main(["shift", "--no-such-option"])
+    assert info.value.code == cli.EXIT_BAD_INPUT
+
+
+def test_serve_that_gives_up_exits_1_after_its_summary(monkeypatch, capsys):
+    """The same rule from serve as from every command (it used to exit 3)."""
+    from hil.errors import ServerAbort
+    from hil.server import PlantServer
+
+    def give_up(self, duration=None):
+        self.ticks = 7
+        raise ServerAbort("8 overruns exceed --max-overruns 7")
+
+    monkeypatch.setattr(PlantServer, "run", give_up)
+    assert cli.main(["serve", "--interface", "virtual", "--channel", "cli-serve-abort",
+                     "--lockstep"]) == 1
+    out, err = capsys.readouterr()
+    assert '"ticks": 7' in out
+    assert err.endswith("amt-hil serve: error: 8 overruns exceed --max-overruns 7\n")
