@@ -15,7 +15,7 @@ import argparse
 
 import numpy as np
 
-from ecu_tcu.commands.node_common import add_bus_options, run_node
+from ecu_tcu.commands.node_common import add_node_options, run_node
 from ecu_tcu.driver import PaddleDriver
 from ecu_tcu.errors import ControllerError
 from ecu_tcu.nodes import DriverNode
@@ -38,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pedal", type=float, default=100.0, help="with --paddle: pedal, %% [100]")
     p.add_argument("--shift-rpm", type=float, default=6800.0,
                    help="with --paddle: engine speed of the upshift pull [6800]")
-    add_bus_options(p)
+    add_node_options(p)
     p.set_defaults(func=run)
 
 

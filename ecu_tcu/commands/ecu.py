@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ecu_tcu.commands.node_common import add_bus_options, run_node
+from ecu_tcu.commands.node_common import add_node_options, run_node
 from ecu_tcu.ecu import Ecu
 from ecu_tcu.errors import ControllerError
 from ecu_tcu.nodes import EcuNode
@@ -16,7 +16,7 @@ ERRORS = (ControllerError,)     # reported by hil.cli like its own errors
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ecu", help="run the reference ECU as a CAN node",
                        description=__doc__)
-    add_bus_options(p)
+    add_node_options(p)
     p.set_defaults(func=run)
 
 

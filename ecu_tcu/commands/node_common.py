@@ -7,17 +7,15 @@ import argparse
 
 from ecu_tcu.runner import run_realtime
 from ecu_tcu.strategies import ShiftCalibration
-from hil.bus import add_bus_kwargs_option, bus_config, open_bus
+from hil.bus import add_bus_options, bus_config_from_args, open_bus
 from hil.errors import UsageError
 from hil.mapping import load_contract
 from plant.units import PERCENT
 
 
-def add_bus_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--interface", default=None, help="python-can interface [python-can config]")
-    p.add_argument("--channel", default=None, help="channel [python-can config]")
-    p.add_argument("--fd", action=argparse.BooleanOptionalAction, default=True)
-    add_bus_kwargs_option(p)
+def add_node_options(p: argparse.ArgumentParser) -> None:
+    """The bus options (:func:`hil.bus.add_bus_options`), duration and parameters."""
+    add_bus_options(p)
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument("--params", default=None, help="plant parameter file (the controllers' "
                    "calibration data) [built-in]")
@@ -26,8 +24,7 @@ def add_bus_options(p: argparse.ArgumentParser) -> None:
 def open_node_bus(args: argparse.Namespace):
     """(bus, DBC codec, E2E configs) for a node."""
     contract = load_contract()
-    bus = open_bus(**bus_config(args.interface, args.channel, args.fd,
-                                extra=dict(args.bus_kwargs)))
+    bus = open_bus(**bus_config_from_args(args))
     return bus, contract.codec, contract.e2e
 
 

@@ -2,9 +2,9 @@
 
 By default all four nodes run in one process on python-can's virtual bus in
 lockstep (fast, deterministic). With ``--realtime`` each is its own process in
-wall-clock time on the bus given by ``--interface``/``--channel``/``--bus-kwargs``
-(:mod:`ecu_tcu.wallclock`), e.g. udp_multicast on one machine or socketcan on a
-rig. DIR receives the candump log of the whole bus
+wall-clock time on the bus the bus options name (``--interface``, ``--channel``, bit
+rates, ``--bus-kwargs``, ...; :mod:`ecu_tcu.wallclock`), e.g. udp_multicast on one
+machine or socketcan on a rig. DIR receives the candump log of the whole bus
 (``bus.log``), the decoded signal traces (``traces.csv``), the KPIs (``kpi.json``)
 and the overview plot in the layout of thesis Fig. 36 (``shift.png``); the KPI
 table is printed.
@@ -24,7 +24,7 @@ from ecu_tcu.errors import ControllerError
 from ecu_tcu.report import MS, kpi_table, kpis_of
 from ecu_tcu.strategies import STRATEGIES, ShiftCalibration
 from ecu_tcu.system import SystemResult, run_shift
-from hil.bus import add_bus_kwargs_option, bus_config
+from hil.bus import add_bus_options, bus_argv, bus_config_from_args, bus_options_given
 from hil.errors import UsageError
 from plant import signals as S
 from plant.params import load_params
@@ -49,11 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--params", default=None, help="plant parameter file [built-in]")
     p.add_argument("--out", default="out/shift", help="output directory [out/shift]")
     p.add_argument("--realtime", action="store_true",
-                   help="four processes in wall-clock time on --interface/--channel")
-    p.add_argument("--interface", default=None, help="with --realtime: python-can interface "
-                   "(udp_multicast, socketcan, ...) [python-can config]")
-    p.add_argument("--channel", default=None, help="with --realtime: channel [python-can config]")
-    add_bus_kwargs_option(p)
+                   help="four processes in wall-clock time on the bus of the bus options")
+    add_bus_options(p, when="with --realtime")
     p.set_defaults(func=run)
 
 
@@ -68,9 +65,10 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cal = calibration(args)
-    if not args.realtime and (args.interface or args.channel or args.bus_kwargs):
-        raise UsageError("--interface", "a bus is only used with "
-                         "--realtime (without it the nodes run in lockstep in-process)")
+    given = bus_options_given(args)
+    if not args.realtime and given:
+        raise UsageError(given[0], "a bus is only used with --realtime (without it the "
+                         "nodes run in lockstep in-process)")
     if args.realtime:
         res = _run_realtime(args, out, cal)
     else:
@@ -99,15 +97,12 @@ def run(args: argparse.Namespace) -> int:
 def _run_realtime(args: argparse.Namespace, out: Path, cal: ShiftCalibration) -> SystemResult:
     from ecu_tcu.wallclock import run_shift_realtime
 
-    cfg = bus_config(args.interface, args.channel, True, extra=dict(args.bus_kwargs))
+    cfg = bus_config_from_args(args)
     if cfg.get("interface") == "virtual":
         raise UsageError("--interface", "virtual is in-process only; "
                          "--realtime needs a bus between processes (udp_multicast, "
                          "socketcan, ...)")
-    bus_args = [a for k in ("interface", "channel") if args.__dict__[k]
-                for a in (f"--{k}", args.__dict__[k])]
-    if args.bus_kwargs:
-        bus_args += ["--bus-kwargs", *(f"{k}={v}" for k, v in args.bus_kwargs)]
+    bus_args = bus_argv(args)
     opening = cal.clutch_opening if args.clutch_opening is not None else None
     return run_shift_realtime(args.gear_from, args.gear_to, out, bus_args, cfg, args.strategy,
                               args.pedal * PERCENT, opening, args.start_rpm, args.shift_rpm,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from ecu_tcu.commands.node_common import add_bus_options, calibration, run_node
+from ecu_tcu.commands.node_common import add_node_options, calibration, run_node
 from ecu_tcu.errors import ControllerError
 from ecu_tcu.nodes import TcuNode
 from ecu_tcu.strategies import STRATEGIES
@@ -18,7 +18,7 @@ ERRORS = (ControllerError,)     # reported by hil.cli like its own errors
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("tcu", help="run the reference TCU as a CAN node",
                        description=__doc__)
-    add_bus_options(p)
+    add_node_options(p)
     p.add_argument("--strategy", choices=STRATEGIES, default="conventional")
     p.add_argument("--no-auto", action="store_true", help="paddle shifts only")
     p.add_argument("--clutch-opening", type=float, default=None,

@@ -15,7 +15,7 @@ import logging
 import signal
 import sys
 
-from hil.bus import add_bus_kwargs_option, bus_config, open_bus
+from hil.bus import add_bus_options, bus_config_from_args, open_bus
 from hil.clock import RealTimeClock, VirtualClock, try_realtime_priority
 from hil.errors import HilError
 from hil.mapping import load_contract
@@ -31,14 +31,7 @@ log = logging.getLogger(__name__)
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("serve", help="run the plant as a CAN node (HIL server)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--interface", default=None, help="python-can interface: socketcan, "
-                   "virtual, udp_multicast, pcan, vector, ... [python-can config]")
-    p.add_argument("--channel", default=None, help="channel, e.g. vcan0, can0 [python-can config]")
-    p.add_argument("--fd", action=argparse.BooleanOptionalAction, default=True,
-                   help="open the bus for CAN FD (the shipped DBC needs it) [on]")
-    p.add_argument("--bitrate", type=int, default=None, help="nominal bit rate, bit/s")
-    p.add_argument("--data-bitrate", type=int, default=None, help="CAN FD data bit rate, bit/s")
-    add_bus_kwargs_option(p)
+    add_bus_options(p)
     p.add_argument("--params", default=None, help="plant parameter file [built-in]")
     p.add_argument("--dbc", default=None, help="DBC file [dbc/powertrain.dbc]")
     p.add_argument("--mapping", default=None, help="plant<->DBC mapping TOML [built-in]")
@@ -81,8 +74,7 @@ def run(args: argparse.Namespace) -> int:
     contract = load_contract(args.dbc, args.mapping, args.e2e)
     plant = Plant(load_params(args.params))
     plant.initialize(_operating_point(args))
-    bus = open_bus(**bus_config(args.interface, args.channel, args.fd, args.bitrate,
-                                args.data_bitrate, dict(args.bus_kwargs)))
+    bus = open_bus(**bus_config_from_args(args))
     recorder = None
     if args.log:
         recorder = Recorder(args.log, max_bytes=args.log_max_bytes,
