@@ -20,8 +20,6 @@ import sys
 import tempfile
 import time
 
-RPM = 3.141592653589793 / 30.0
-
 
 def worker(mode: str) -> dict:
     t0 = time.perf_counter()
@@ -30,6 +28,7 @@ def worker(mode: str) -> dict:
     from plant import engine as E
     from plant.dyno import EngineCommand
     from plant.params import load_params
+    from plant.units import RPM
 
     data = E.pack_engine(load_params())
     x = E.new_engine_state()

@@ -32,7 +32,7 @@ from hil.codec import DbcCodec
 from hil.mapping import load_contract
 from hil.plant_trace import load_trace
 from plant.params import load_params
-from plant.units import UNITS
+from plant.units import KMH, PERCENT
 
 START_TIMEOUT = 60.0        # s for the nodes' start-up (imports, JIT cache)
 NODES = ("ECU_Control", "TCU_Valves", "DRIVER_Inputs")   # a frame of each: all are up
@@ -50,11 +50,11 @@ def run_shift_realtime(gear_from: int, gear_to: int, out: Path, bus_args: list[s
     for stale in ("tcu.json", "trace.npz", "server.json", "bus.log"):
         (out / stale).unlink(missing_ok=True)
     common = [*bus_args] + (["--params", params_path] if params_path else [])
-    v0 = shift_speed_start(params, gear_from, start_rpm) / UNITS["km/h"][1]
+    v0 = shift_speed_start(params, gear_from, start_rpm) / KMH
     tcu_args = ["tcu", *common, "--strategy", strategy, "--no-auto", "--history",
                 str(out / "tcu.json")]
     if clutch_opening is not None:
-        tcu_args += ["--clutch-opening", str(100.0 * clutch_opening)]
+        tcu_args += ["--clutch-opening", str(clutch_opening / PERCENT)]
     codec = load_contract().codec
     probe = open_bus(**probe_config)          # a bad bus configuration stops us here
     nodes: list[subprocess.Popen] = []
@@ -63,7 +63,7 @@ def run_shift_realtime(gear_from: int, gear_to: int, out: Path, bus_args: list[s
     try:
         nodes = [_start(["ecu", *common], out), _start(tcu_args, out),
                  _start(["driver", *common, "--paddle", "up" if gear_to > gear_from else "down",
-                         "--pedal", str(100.0 * pedal), "--shift-rpm", str(shift_rpm)], out)]
+                         "--pedal", str(pedal / PERCENT), "--shift-rpm", str(shift_rpm)], out)]
         try:
             _wait_for(NODES, probe, nodes, codec)
         finally:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import socket
 from types import SimpleNamespace
@@ -12,8 +11,7 @@ import pytest
 
 from plant import engine as E
 from plant.params import load_params
-
-RPM = math.pi / 30.0
+from plant.units import RPM  # noqa: F401  (the name tests know from here)
 
 
 @pytest.fixture(scope="session")

@@ -27,7 +27,7 @@ from hil.errors import UsageError
 from plant.errors import ParameterError
 from plant.params import DEFAULT_PARAMS, parse_params
 from plant.sync_calibration import SIGNIFICANT_DIGITS, CalibrationResult, calibrate
-from plant.units import RPM, UNITS
+from plant.units import MILLIAMP, RPM, UNITS
 
 CALIBRATION_NOTE = "; calibrated by amt-hil calibrate-sync to sync_time_targets on "
 KEY = "transmission.cone_friction"
@@ -209,8 +209,8 @@ def format_table(result: CalibrationResult, src: str) -> str:
     t = p.transmission
     head = (f"sync-time calibration of {src}: reference upshifts from "
             f"{t.sync_reference_speed / RPM:.0f} rpm, valve "
-            f"{t.sync_reference_current * 1e3:.0f} mA, line "
-            f"{t.sync_reference_line_current * 1e3:.0f} mA, tolerance "
+            f"{t.sync_reference_current / MILLIAMP:.0f} mA, line "
+            f"{t.sync_reference_line_current / MILLIAMP:.0f} mA, tolerance "
             f"{result.tolerance * 1e3:g} ms")
     columns = (f"{'shift':>5}  {'target ms':>9}  {'before ms':>9}  {'after ms':>8}  "
                f"{'cone_friction before -> after':>31}  {'iter':>4}")

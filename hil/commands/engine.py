@@ -27,9 +27,11 @@ from hil.errors import UsageError
 from plant import engine as E
 from plant.dyno import EngineCommand, Trace, fixed_speed_cycle, inertia_run, throttle_step
 from plant.params import load_params
-from plant.units import DEG, RPM
+from plant.units import DEG, PERCENT, RPM, UNITS
 
 log = logging.getLogger(__name__)
+
+BAR = UNITS["bar"][1]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -64,9 +66,9 @@ def _command(args: argparse.Namespace, throttle_pct: float) -> EngineCommand:
         if not (math.isfinite(v) and lo <= v <= hi):
             raise UsageError(f"--{name}", f"value {v} out of range "
                              f"[{lo}, {hi}]")
-    return EngineCommand(throttle=throttle_pct / 100.0, retard=args.retard * DEG,
-                         cut=args.cut, em_demand=args.emotor / 100.0,
-                         eturbo=args.eturbo / 100.0, wastegate=args.wastegate / 100.0)
+    return EngineCommand(throttle=throttle_pct * PERCENT, retard=args.retard * DEG,
+                         cut=args.cut, em_demand=args.emotor * PERCENT,
+                         eturbo=args.eturbo * PERCENT, wastegate=args.wastegate * PERCENT)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -103,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
 def _cycle_columns(trace: Trace) -> dict[str, np.ndarray]:
     n = trace.n_cyl
     fric = trace[E.O_MFRIC]
-    cols: dict[str, np.ndarray] = {"crank_deg": np.degrees(trace[E.O_THETA])}
+    cols: dict[str, np.ndarray] = {"crank_deg": trace[E.O_THETA] / DEG}
     for i in range(n):
         mass = -trace.cylinders(E.O_CMASS)[:, i]
         gas = trace.cylinders(E.O_CGAS)[:, i]
@@ -112,7 +114,7 @@ def _cycle_columns(trace: Trace) -> dict[str, np.ndarray]:
         cols[f"cyl{i + 1}_gas_Nm"] = gas
         cols[f"cyl{i + 1}_comb_Nm"] = comb
         cols[f"cyl{i + 1}_total_Nm"] = mass + gas + comb - fric / n
-        cols[f"cyl{i + 1}_pressure_bar"] = trace.cylinders(E.O_CP)[:, i] / 1e5
+        cols[f"cyl{i + 1}_pressure_bar"] = trace.cylinders(E.O_CP)[:, i] / BAR
     cols["mass_Nm"] = -trace[E.O_MMASS]
     cols["gas_Nm"] = trace[E.O_MGAS]
     cols["comb_Nm"] = trace[E.O_MCOMB]
@@ -203,14 +205,14 @@ def _write_time_csv(path: str, trace: Trace, extra: dict[str, np.ndarray]) -> No
         "time_s": trace.t,
         "speed_rpm": trace[E.O_OMEGA] / RPM,
         "speed_avg720_rpm": trace[E.O_WAVG] / RPM,
-        "throttle_pct": 100 * trace[E.O_THROTTLE],
+        "throttle_pct": trace[E.O_THROTTLE] / PERCENT,
         "na_torque_Nm": trace[E.O_MNA],
         "turbo_torque_Nm": trace[E.O_MTC],
         "indicated_Nm": trace[E.O_MIND],
         "effective_mean_Nm": trace[E.O_MEFF],
         "engine_Nm": trace[E.O_MENG],
         "emotor_Nm": trace[E.O_MEM],
-        "intake_pressure_bar": trace[E.O_PINT] / 1e5,
+        "intake_pressure_bar": trace[E.O_PINT] / BAR,
     }
     cols.update(extra)
     _write_csv(path, cols)
@@ -286,7 +288,7 @@ def _plot_step(path: str, base: Trace, assisted: Trace, t_step: float, lo: float
     fig, ax = plt.subplots(3, 1, figsize=(10, 9), sharex=True)
     t = base.t
     ax[0].plot(t, np.where(t < t_step, lo, hi), "k--", lw=1, label="demand")
-    ax[0].plot(t, 100 * base[E.O_THROTTLE], lw=1.2, label="throttle actuator (Fig. 26b)")
+    ax[0].plot(t, base[E.O_THROTTLE] / PERCENT, lw=1.2, label="throttle actuator (Fig. 26b)")
     ax[0].set_ylabel("throttle, %")
     ax[0].legend()
     ax[1].plot(t, base[E.O_MNA], lw=1.2, label="NA torque, filling delay (Fig. 25a)")

@@ -23,7 +23,7 @@ from hil.plant_trace import PlantTrace
 from hil.server import PlantServer, ServerConfig
 from plant.params import load_params
 from plant.plant import OperatingPoint, Plant
-from plant.units import UNITS
+from plant.units import KMH, RPM
 
 log = logging.getLogger(__name__)
 
@@ -61,8 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _operating_point(args: argparse.Namespace) -> OperatingPoint:
-    v = args.speed * UNITS["km/h"][1]
-    w = None if args.engine_speed is None else args.engine_speed * UNITS["rpm"][1]
+    v = args.speed * KMH
+    w = None if args.engine_speed is None else args.engine_speed * RPM
     closed = args.gear > 0 and v > 0.5
     return OperatingPoint(gear=args.gear, vehicle_speed=v, engine_speed=w,
                           clutch_closed=closed if w is None else False)
