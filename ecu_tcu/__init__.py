@@ -1,5 +1,6 @@
-"""Reference ECU and TCU controllers; each runs as its own CAN node.
+"""Reference ECU and TCU controllers, each its own CAN node, and their ``amt-hil``
+commands (``ecu_tcu/commands``, registered as entry points).
 
-Built by the controllers issue; the package exists so the distribution's layout is
-fixed from the start.
+Uses hil (bus, codec, E2E, clock, the plant server for lockstep runs) and the
+plant's public API; hil never imports this package.
 """

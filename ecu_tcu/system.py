@@ -20,7 +20,7 @@ import numpy as np
 from ecu_tcu.driver import PaddleDriver
 from ecu_tcu.ecu import Ecu
 from ecu_tcu.nodes import DriverNode, EcuNode, TcuNode
-from ecu_tcu.strategies import PHASES, ShiftCalibration
+from ecu_tcu.strategies import ShiftCalibration
 from ecu_tcu.tcu import Tcu
 from hil.clock import VirtualClock
 from hil.lockstep_bus import LockstepVirtualBus
@@ -144,5 +144,3 @@ def _cut_valve(node: TcuNode, params: PlantParams, gear: int) -> None:
     broken.cut = True
     node.tcu.step = broken
 
-
-__all__ = ["run_shift", "SystemResult", "PHASES"]

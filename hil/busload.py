@@ -72,6 +72,7 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from plant.errors import ParameterError
+from plant.units import PERCENT
 
 #: bits subject to stuffing in a classic frame besides the data (Davis et al. 2007)
 CLASSIC_G_STANDARD = 34
@@ -233,9 +234,9 @@ def bus_load(db: Any, nominal_bps: float | None = None, data_bps: float | None =
             seconds, nbits, dbits = t.seconds, t.nominal_bits, t.data_bits
         else:
             nbits, dbits = classic_frame_bits(m.length, extended), 0
-            seconds = nbits / nominal_bps
+            seconds = classic_frame_time(m.length, extended, nominal_bps)
         cycle = m.cycle_time if m.cycle_time else None
-        load = 100.0 * seconds / (cycle * 1e-3) if cycle else None
+        load = seconds / (cycle * 1e-3) / PERCENT if cycle else None
         rows.append(MessageLoad(m.frame_id, m.name, m.length, extended, bool(m.is_fd), brs,
                                 float(cycle) if cycle else None, nbits, dbits, seconds * 1e6,
                                 load))

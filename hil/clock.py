@@ -2,8 +2,8 @@
 
 Both hand out the same thing: the time of the tick about to run. The real-time
 clock paces on absolute deadlines (``due += period``, never ``sleep(dt)``): it
-sleeps until shortly before the deadline and spins the rest, since a sleep on this
-VM wakes up to ~100 us late while a spin is accurate to a few us. The virtual
+sleeps until shortly before the deadline and spins the rest, since a sleep wakes up
+late by far more than a spin misses (README, Benchmarks). The virtual
 clock just counts ticks, so a run is deterministic and as fast as the machine.
 """
 

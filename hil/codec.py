@@ -1,7 +1,7 @@
 """DBC message codecs: cantools' semantics, with a fast path for the 1 kHz loop.
 
-cantools' ``Message.encode/decode`` cost 7-10 / 2-3 us per 8-byte frame here (more
-for 24-byte CAN FD frames), too much for several frames per 1 ms tick. A
+cantools' ``Message.encode/decode`` are too slow for several frames per 1 ms tick
+(README, Benchmarks). A
 :class:`MessageCodec` keeps cantools' own scaling (each signal's
 ``conversion.numeric_scaled_to_raw`` / ``raw_to_scaled``) and replaces only the bit
 packing: for messages whose signals are all little-endian integers the payload is

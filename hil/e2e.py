@@ -34,9 +34,8 @@ CRC_CACHE_SIZE = 8192   # payloads remembered (~1 MB); a 1 kHz frame's repeats h
 def profile2_crc(body: bytes, data_id: int) -> int:
     """cantools' profile-2 CRC of a payload whose bytes 1..n-1 are ``body``, memoized.
 
-    cantools computes CRC-8H2F bit by bit in pure Python (crccheck), about 0.5 us per
-    byte: 14 us for a 24-byte frame, twice per frame and hop (seal, check). The CRC
-    is a pure function of the bytes and the data ID, so each distinct payload is
+    cantools computes CRC-8H2F bit by bit in pure Python (crccheck), slow for a 1 kHz
+    loop, and twice per frame and hop (seal, check). The CRC is a pure function of the bytes and the data ID, so each distinct payload is
     computed once: a receiver in the sender's process (lockstep) finds the sender's
     result, and frames that repeat (steady commands: 16 counter values) cost a dict
     lookup.

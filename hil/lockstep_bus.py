@@ -1,9 +1,9 @@
 """python-can's virtual bus for single-threaded lockstep runs: one frame, shared.
 
 :class:`can.interfaces.virtual.VirtualBus` deep-copies every frame once per
-receiver, so a receiver in another thread may change its copy. That costs ~6 us
-per copy; a lockstep shift (plant server, ECU, TCU, driver on one channel: three
-receivers per frame) spent a fifth of its time copying. In one thread, with
+receiver, so a receiver in another thread may change its copy. A lockstep shift
+(plant server, ECU, TCU, driver on one channel: three receivers per frame) spent a
+fifth of its time copying. In one thread, with
 receivers that only read frames (ours never change a received message), one copy
 per send, shared by every receiver, is equivalent. For the same reason its receive
 queue is a plain deque instead of a locked ``queue.Queue``, and ``recv`` never

@@ -1,6 +1,7 @@
 """An external CAN node speaking the plant's contract: it encodes the frames the plant
 receives (with E2E counter and CRC, as a TCU/ECU/test bench would) and decodes the
-frames the plant sends. Used by the tests, the benchmarks and the controllers."""
+frames the plant sends. A test bench in a few lines: the tests and the benchmarks use
+it as the plant's counterpart."""
 
 from __future__ import annotations
 

@@ -69,20 +69,11 @@ and opens a fresh file under the original name; a file thus ends at most one fra
 (plus the ASC trailer) over ``max_bytes``. For ``.blf`` the size is python-can's
 estimate (written bytes plus the *uncompressed* buffer), so BLF files end smaller.
 For text formats the size check is ``TextIOWrapper.tell()``, which flushes to the
-kernel on every call: with rotation on, a ``.log`` frame costs ~2 us more and every
-frame reaches the page cache at once. Retention (through the logger's public
+kernel on every call: with rotation on, each frame costs more and reaches the page
+cache at once. Retention (through the logger's public
 ``rotator`` hook) counts only the files this recorder rotated; files of earlier
 runs are never deleted. Rotation and its deletions happen inside :meth:`log`, so
 that tick is slower.
-
-Cost (this VM, CPython 3.11, one 24-byte CAN FD frame)
--------------------------------------------------------
-:meth:`log`: ``.log`` ~1.6 us (python-can's writer alone ~1.5 us), ``.asc`` ~7 us,
-``.blf`` ~2-3 us; with rotation on add ~2 us (text: the flushing ``tell()``).
-A flush: ``.log`` ~5 us, ``.asc`` ~15 us, ``.blf`` 0.15-0.6 ms (zlib on 100 ms of
-frames: 1-4 frames per ms). A rollover ~2 ms (mostly python-can's ``can.Logger``
-looking up writer plugins among the installed packages' entry points for each new
-file).
 
 Shutdown
 --------
@@ -182,7 +173,7 @@ class Recorder:
             base_filename=self.path, max_bytes=max_bytes or 0,
             **self._writer_kwargs(suffix, channel))
         self._logger.rotator = self._rotate
-        # without rotation the writer never changes: call it directly (~0.3 us less)
+        # without rotation the writer never changes: call it directly (one call less)
         self._write = (self._logger.on_message_received if max_bytes
                        else self._logger.writer.on_message_received)
         self._last_flush = -math.inf

@@ -130,8 +130,8 @@ class PlantServer:
 
     def write_log(self) -> None:
         """Hand the tick's frames to the recorder (and the plant's state to the trace),
-        after they went out: formatting a log line costs ~5 us per frame and a flush
-        to disk far more, and neither must delay the plant's frames."""
+        after they went out: formatting log lines and flushing them to disk must not
+        delay the plant's frames."""
         if self.trace is not None and self._tick_wall:
             self.trace.record(self._tick_wall, self.plant.y, self.plant.u)
             self._tick_wall = 0.0

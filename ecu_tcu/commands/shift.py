@@ -122,7 +122,9 @@ def write_outputs(out: Path, res: SystemResult, kpis: dict) -> None:
     plot_shift(out / "shift.png", res, kpis)
 
 
-def plot_shift(path: Path, res: SystemResult, kpis: dict, title: str = "") -> None:
+def plot_shift(path: Path, res: SystemResult, kpis: dict) -> None:
+    """Thesis Fig. 36 layout: speeds, torques, demands, fork positions, and what the
+    driver feels (acceleration, driveshaft torque)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -157,7 +159,7 @@ def plot_shift(path: Path, res: SystemResult, kpis: dict, title: str = "") -> No
         a.legend(fontsize=8, loc="upper right")
         a.axvline(res.t_request, color="grey", lw=0.8, ls=":")
     st = kpis.get("shift_time_s", float("nan"))
-    fig.suptitle(title or f"shift, shift time {st / MS:.0f} ms")
+    fig.suptitle(f"shift, shift time {st / MS:.0f} ms")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
