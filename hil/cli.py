@@ -91,7 +91,7 @@ def _unavailable(sub: argparse._SubParsersAction, ep: EntryPoint, err: Exception
                f"({type(err).__name__}: {err})")
 
     def fail(_args: argparse.Namespace) -> int:
-        raise CommandLoadError(problem)
+        raise CommandLoadError(problem) from err
 
     p = sub.choices.get(ep.name) or sub.add_parser(
         ep.name, help=f"(unavailable: {ep.value} cannot be loaded)", add_help=False)

@@ -132,3 +132,16 @@ def test_serve_that_gives_up_exits_1_after_its_summary(monkeypatch, capsys):
     out, err = capsys.readouterr()
     assert '"ticks": 7' in out
     assert err.endswith("amt-hil serve: error: 8 overruns exceed --max-overruns 7\n")
+
+
+def test_command_line_values_are_usage_errors(capsys):
+    """Not ParameterError("command line", ...): a class of their own, same message."""
+    from hil.commands import dbc_info
+    from hil.errors import UsageError
+
+    args = cli.build_parser().parse_args(["dbc-info", "--data-bitrate", "-1"])
+    with pytest.raises(UsageError) as info:
+        dbc_info.run(args)
+    assert isinstance(info.value, ValueError)
+    assert (info.value.option, str(info.value)) == (
+        "--data-bitrate", "command line: --data-bitrate: value -1 must be > 0 bit/s")
