@@ -21,16 +21,15 @@ import tempfile
 import time
 
 
-
 def worker(mode: str) -> dict:
     t0 = time.perf_counter()
     import numpy as np
 
     from plant import engine as E
-    from plant.layout import size_of
-    from plant.units import RPM
     from plant.dyno import EngineCommand
+    from plant.layout import size_of
     from plant.params import load_params
+    from plant.units import RPM
 
     data = E.pack_engine(load_params())
     x = E.new_engine_state()

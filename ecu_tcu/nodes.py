@@ -19,9 +19,9 @@ from ecu_tcu.ecu import Ecu, EcuInputs
 from ecu_tcu.tcu import Tcu, TcuInputs
 from hil.codec import DbcCodec
 from hil.e2e import E2EConfig, E2EReceiver, E2ESender, E2EStatus
+from hil.supervision import TIMEOUT_FACTOR
 from plant.units import UNITS
 
-TIMEOUT_FACTOR = 3
 SENSOR_TIMEOUT = 0.05   # s: the TCU aborts a shift after 50 ms without sensor frames
 
 
@@ -97,11 +97,8 @@ class ControllerNode:
             data = sender.seal(mc.encode(vals))
         else:
             data = mc.encode(vals)
-        msg = can.Message(arbitration_id=mc.frame_id, data=data, is_fd=mc.is_fd,
-                          bitrate_switch=mc.is_fd, is_extended_id=mc.is_extended,
-                          timestamp=now)
         try:
-            self.bus.send(msg, timeout=0)
+            self.bus.send(mc.frame(data, now), timeout=0)
         except can.CanError:
             self.counts["tx_dropped"] += 1
 

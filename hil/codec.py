@@ -1,7 +1,7 @@
 """DBC message codecs: cantools' semantics, with a fast path for the 1 kHz loop.
 
-cantools' ``Message.encode/decode`` cost 7-10 / 2-3 us per 8-byte frame here (more
-for 24-byte CAN FD frames), too much for several frames per 1 ms tick. A
+cantools' ``Message.encode/decode`` are too slow for several frames per 1 ms tick
+(README, Benchmarks). A
 :class:`MessageCodec` keeps cantools' own scaling (each signal's
 ``conversion.numeric_scaled_to_raw`` / ``raw_to_scaled``) and replaces only the bit
 packing: for messages whose signals are all little-endian integers the payload is
@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+import can
 import cantools
 from cantools.database.can import Database, Message
 from cantools.database.conversion import (IdentityConversion, LinearConversion,
@@ -79,6 +80,14 @@ class MessageCodec:
         for (start, mask, _signed, _n, to_raw, _), v in zip(self._layout, values):
             word |= (int(to_raw(v)) & mask) << start      # & mask: two's complement
         return word.to_bytes(self.length, "little")
+
+    def frame(self, data: bytes, timestamp: float = 0.0) -> can.Message:
+        """The frame of this message carrying ``data``: the one place frames of the
+        contract are built. Identifier format and FD flag come from the DBC message
+        (``is_extended_frame``, ``is_fd``); FD frames switch bit rate."""
+        return can.Message(timestamp=timestamp, arbitration_id=self.frame_id,
+                           is_extended_id=self.is_extended, is_fd=self.is_fd,
+                           bitrate_switch=self.is_fd, data=data)
 
     def decode(self, data: bytes) -> list[float]:
         """Physical values in signal order (choices not decoded: numbers only)."""

@@ -1,6 +1,7 @@
 """An external CAN node speaking the plant's contract: it encodes the frames the plant
 receives (with E2E counter and CRC, as a TCU/ECU/test bench would) and decodes the
-frames the plant sends. Used by the tests, the benchmarks and the controllers."""
+frames the plant sends. A test bench in a few lines: the tests and the benchmarks use
+it as the plant's counterpart."""
 
 from __future__ import annotations
 
@@ -35,8 +36,7 @@ class ContractClient:
                 data[0] ^= 0xFF
         else:
             data = bytearray(mc.encode(v))
-        return can.Message(arbitration_id=mc.frame_id, data=bytes(data), is_fd=mc.is_fd,
-                           bitrate_switch=mc.is_fd, is_extended_id=False)
+        return mc.frame(bytes(data))
 
     def send(self, name: str, **kw) -> None:
         self.bus.send(self.frame(name, **kw))

@@ -30,7 +30,7 @@ from hil.clock import RealTimeClock, VirtualClock, freeze_gc
 from hil.e2e import E2ESender
 from hil.errors import ServerAbort
 from hil.mapping import SERVER_COUNTERS, Contract, TxBinding
-from hil.supervision import FrameScreen, MessageSupervisor
+from hil.supervision import TIMEOUT_FACTOR, FrameScreen, MessageSupervisor
 from plant import signals as S
 from plant.plant import Plant
 
@@ -45,7 +45,7 @@ class ServerConfig:
     max_catchup: int = 5                # ticks run back-to-back to catch up, then skip
     rx_per_tick: int = 64               # frames processed per tick
     rx_discard_limit: int = 1024        # further pending frames dropped per tick (counted)
-    timeout_factor: float = 3.0
+    timeout_factor: float = TIMEOUT_FACTOR
 
 
 class _TxFrame:
@@ -130,8 +130,8 @@ class PlantServer:
 
     def write_log(self) -> None:
         """Hand the tick's frames to the recorder (and the plant's state to the trace),
-        after they went out: formatting a log line costs ~5 us per frame and a flush
-        to disk far more, and neither must delay the plant's frames."""
+        after they went out: formatting log lines and flushing them to disk must not
+        delay the plant's frames."""
         if self.trace is not None and self._tick_wall:
             self.trace.record(self._tick_wall, self.plant.y, self.plant.u)
             self._tick_wall = 0.0
@@ -202,9 +202,7 @@ class PlantServer:
                 data = f.sender.seal(mc.encode(vals))
             else:
                 data = mc.encode(vals)
-            msg = can.Message(arbitration_id=mc.frame_id, data=data, is_fd=mc.is_fd,
-                              bitrate_switch=mc.is_fd, is_extended_id=mc.is_extended,
-                              timestamp=self._stamp(now))
+            msg = mc.frame(data, self._stamp(now))
             try:
                 self.bus.send(msg, timeout=0)
                 self.counts["tx_frames"] += 1

@@ -23,13 +23,15 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.errors import UsageError
 from plant import engine as E
 from plant.dyno import EngineCommand, Trace, fixed_speed_cycle, inertia_run, throttle_step
-from plant.errors import ParameterError
 from plant.params import load_params
-from plant.units import DEG, RPM
+from plant.units import DEG, PERCENT, RPM, UNITS
 
 log = logging.getLogger(__name__)
+
+BAR = UNITS["bar"][1]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -62,26 +64,26 @@ def _command(args: argparse.Namespace, throttle_pct: float) -> EngineCommand:
                          ("eturbo", 0, 100), ("wastegate", 0, 100), ("cut", 0, 12)):
         v = getattr(args, name)
         if not (math.isfinite(v) and lo <= v <= hi):
-            raise ParameterError("command line", f"--{name}", f"value {v} out of range "
-                                 f"[{lo}, {hi}]")
-    return EngineCommand(throttle=throttle_pct / 100.0, retard=args.retard * DEG,
-                         cut=args.cut, em_demand=args.emotor / 100.0,
-                         eturbo=args.eturbo / 100.0, wastegate=args.wastegate / 100.0)
+            raise UsageError(f"--{name}", f"value {v} out of range "
+                             f"[{lo}, {hi}]")
+    return EngineCommand(throttle=throttle_pct * PERCENT, retard=args.retard * DEG,
+                         cut=args.cut, em_demand=args.emotor * PERCENT,
+                         eturbo=args.eturbo * PERCENT, wastegate=args.wastegate * PERCENT)
 
 
 def run(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     if not (math.isfinite(args.speed) and 0 < args.speed <= 10000):
-        raise ParameterError("command line", "--speed", f"value {args.speed} rpm out of "
-                             "range (0, 10000]")
+        raise UsageError("--speed", f"value {args.speed} rpm out of "
+                         "range (0, 10000]")
     omega = args.speed * RPM
     if args.step is not None:
         return _run_step(args, params, omega)
     cmd = _command(args, args.throttle)
     if args.inertia is not None:
         if not (math.isfinite(args.inertia) and args.inertia >= 0):
-            raise ParameterError("command line", "--inertia", f"value {args.inertia} must "
-                                 "be >= 0 kg*m^2")
+            raise UsageError("--inertia", f"value {args.inertia} must "
+                             "be >= 0 kg*m^2")
         trace = inertia_run(params, omega, cmd, args.inertia, args.duration or 3.0)
         _write_time_csv(args.out, trace, {})
         if args.plot:
@@ -103,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
 def _cycle_columns(trace: Trace) -> dict[str, np.ndarray]:
     n = trace.n_cyl
     fric = trace[E.EngineOut.m_fric]
-    cols: dict[str, np.ndarray] = {"crank_deg": np.degrees(trace[E.EngineOut.theta])}
+    cols: dict[str, np.ndarray] = {"crank_deg": trace[E.EngineOut.theta] / DEG}
     for i in range(n):
         mass = -trace.cylinders(E.EngineOut.cyl_mass)[:, i]
         gas = trace.cylinders(E.EngineOut.cyl_gas)[:, i]
@@ -112,7 +114,7 @@ def _cycle_columns(trace: Trace) -> dict[str, np.ndarray]:
         cols[f"cyl{i + 1}_gas_Nm"] = gas
         cols[f"cyl{i + 1}_comb_Nm"] = comb
         cols[f"cyl{i + 1}_total_Nm"] = mass + gas + comb - fric / n
-        cols[f"cyl{i + 1}_pressure_bar"] = trace.cylinders(E.EngineOut.cyl_p)[:, i] / 1e5
+        cols[f"cyl{i + 1}_pressure_bar"] = trace.cylinders(E.EngineOut.cyl_p)[:, i] / BAR
     cols["mass_Nm"] = -trace[E.EngineOut.m_mass]
     cols["gas_Nm"] = trace[E.EngineOut.m_gas]
     cols["comb_Nm"] = trace[E.EngineOut.m_comb]
@@ -203,14 +205,14 @@ def _write_time_csv(path: str, trace: Trace, extra: dict[str, np.ndarray]) -> No
         "time_s": trace.t,
         "speed_rpm": trace[E.EngineOut.omega] / RPM,
         "speed_avg720_rpm": trace[E.EngineOut.omega_avg] / RPM,
-        "throttle_pct": 100 * trace[E.EngineOut.throttle],
+        "throttle_pct": trace[E.EngineOut.throttle] / PERCENT,
         "na_torque_Nm": trace[E.EngineOut.m_na],
         "turbo_torque_Nm": trace[E.EngineOut.m_tc],
         "indicated_Nm": trace[E.EngineOut.m_ind],
         "effective_mean_Nm": trace[E.EngineOut.m_eff],
         "engine_Nm": trace[E.EngineOut.m_eng],
         "emotor_Nm": trace[E.EngineOut.m_em],
-        "intake_pressure_bar": trace[E.EngineOut.p_intake] / 1e5,
+        "intake_pressure_bar": trace[E.EngineOut.p_intake] / BAR,
     }
     cols.update(extra)
     _write_csv(path, cols)
@@ -247,8 +249,8 @@ def _run_step(args: argparse.Namespace, params, omega: float) -> int:
     try:
         lo, hi = (float(v) for v in args.step.split(":"))
     except ValueError as err:
-        raise ParameterError("command line", "--step", f"{args.step!r} is not FROM:TO in "
-                             "percent, e.g. 5:100") from err
+        raise UsageError("--step", f"{args.step!r} is not FROM:TO in "
+                         "percent, e.g. 5:100") from err
     before = _command(args, lo)
     after = _command(args, hi)
     duration = args.duration or 4.0
@@ -286,7 +288,7 @@ def _plot_step(path: str, base: Trace, assisted: Trace, t_step: float, lo: float
     fig, ax = plt.subplots(3, 1, figsize=(10, 9), sharex=True)
     t = base.t
     ax[0].plot(t, np.where(t < t_step, lo, hi), "k--", lw=1, label="demand")
-    ax[0].plot(t, 100 * base[E.EngineOut.throttle], lw=1.2, label="throttle actuator (Fig. 26b)")
+    ax[0].plot(t, base[E.EngineOut.throttle] / PERCENT, lw=1.2, label="throttle actuator (Fig. 26b)")
     ax[0].set_ylabel("throttle, %")
     ax[0].legend()
     ax[1].plot(t, base[E.EngineOut.m_na], lw=1.2, label="NA torque, filling delay (Fig. 25a)")

@@ -5,17 +5,20 @@ from __future__ import annotations
 import argparse
 import json
 
+from ecu_tcu.commands.node_common import add_node_options, calibration, run_node
+from ecu_tcu.errors import ControllerError
 from ecu_tcu.nodes import TcuNode
 from ecu_tcu.strategies import Strategy
 from ecu_tcu.tcu import Tcu
-from hil.commands.node_common import add_bus_options, run_node
 from plant.params import load_params
+
+ERRORS = (ControllerError,)     # reported by hil.cli like its own errors
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("tcu", help="run the reference TCU as a CAN node",
                        description=__doc__)
-    add_bus_options(p)
+    add_node_options(p)
     p.add_argument("--strategy", choices=list(Strategy), default="conventional")
     p.add_argument("--no-auto", action="store_true", help="paddle shifts only")
     p.add_argument("--clutch-opening", type=float, default=None,
@@ -25,8 +28,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.commands.shift import calibration
-
     tcu = Tcu(load_params(args.params), args.strategy, calibration(args),
               auto_shift=not args.no_auto)
     node, n = run_node(args, lambda bus, codec, e2e: TcuNode(bus, codec, e2e, tcu))

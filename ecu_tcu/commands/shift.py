@@ -2,9 +2,9 @@
 
 By default all four nodes run in one process on python-can's virtual bus in
 lockstep (fast, deterministic). With ``--realtime`` each is its own process in
-wall-clock time on the bus given by ``--interface``/``--channel``/``--bus-kwargs``
-(:mod:`ecu_tcu.wallclock`), e.g. udp_multicast on one machine or socketcan on a
-rig. DIR receives the candump log of the whole bus
+wall-clock time on the bus the bus options name (``--interface``, ``--channel``, bit
+rates, ``--bus-kwargs``, ...; :mod:`ecu_tcu.wallclock`), e.g. udp_multicast on one
+machine or socketcan on a rig. DIR receives the candump log of the whole bus
 (``bus.log``), the decoded signal traces (``traces.csv``), the KPIs (``kpi.json``)
 and the overview plot in the layout of thesis Fig. 36 (``shift.png``); the KPI
 table is printed.
@@ -15,32 +15,22 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
-from ecu_tcu.kpi import ShiftTrace, shift_kpis
-from ecu_tcu.strategies import ShiftCalibration, Strategy, phase_names
+from ecu_tcu.commands.node_common import calibration
+from ecu_tcu.errors import ControllerError
+from ecu_tcu.report import MS, kpi_table, kpis_of
+from ecu_tcu.strategies import ShiftCalibration, Strategy
 from ecu_tcu.system import SystemResult, run_shift
-from hil.bus import add_bus_kwargs_option, bus_config
+from hil.bus import add_bus_options, bus_argv, bus_config_from_args, bus_options_given
+from hil.errors import UsageError
 from plant import signals as S
-from plant.errors import ParameterError
 from plant.params import load_params
+from plant.units import DEG, PERCENT, RPM, UNITS
 
-RPM = 30.0 / math.pi
-
-KPI_ROWS = (("shift_time_s", "shift time (acceleration hole)", 1e3, "ms"),
-            ("torque_interruption_Nms", "torque interruption", 1.0, "N*m*s"),
-            ("jerk_peak_ms3", "peak jerk", 1.0, "m/s^3"),
-            ("jerk_rms_ms3", "RMS jerk", 1.0, "m/s^3"),
-            ("vdv_ms175", "vibration dose value", 1.0, "m/s^1.75"),
-            ("slip_at_engagement_rads", "sync slip at dog engagement", RPM, "rpm"),
-            ("energy_clutch_J", "clutch energy", 1.0, "J"),
-            ("energy_sync_J", "synchronizer energy", 1.0, "J"),
-            ("driveshaft_torque_peak_Nm", "peak driveshaft torque", 1.0, "N*m"),
-            ("engine_speed_undershoot_rads", "engine speed undershoot", RPM, "rpm"),
-            ("engine_speed_overshoot_rads", "engine speed overshoot", RPM, "rpm"))
+ERRORS = (ControllerError,)     # reported by hil.cli like its own errors
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -59,22 +49,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--params", default=None, help="plant parameter file [built-in]")
     p.add_argument("--out", default="out/shift", help="output directory [out/shift]")
     p.add_argument("--realtime", action="store_true",
-                   help="four processes in wall-clock time on --interface/--channel")
-    p.add_argument("--interface", default=None, help="with --realtime: python-can interface "
-                   "(udp_multicast, socketcan, ...) [python-can config]")
-    p.add_argument("--channel", default=None, help="with --realtime: channel [python-can config]")
-    add_bus_kwargs_option(p)
+                   help="four processes in wall-clock time on the bus of the bus options")
+    add_bus_options(p, when="with --realtime")
     p.set_defaults(func=run)
-
-
-def calibration(args: argparse.Namespace) -> ShiftCalibration:
-    cal = ShiftCalibration()
-    if args.clutch_opening is not None:
-        if not 0.0 <= args.clutch_opening <= 100.0:
-            raise ParameterError("command line", "--clutch-opening",
-                                 f"value {args.clutch_opening} out of range [0, 100]")
-        cal.clutch_opening = args.clutch_opening / 100.0
-    return cal
 
 
 def run(args: argparse.Namespace) -> int:
@@ -82,19 +59,20 @@ def run(args: argparse.Namespace) -> int:
     n = len(params.driveline.gear_ratios)
     for name, g in (("--from", args.gear_from), ("--to", args.gear_to)):
         if not 1 <= g <= n:
-            raise ParameterError("command line", name, f"gear {g} not in 1..{n}")
+            raise UsageError(name, f"gear {g} not in 1..{n}")
     if abs(args.gear_to - args.gear_from) != 1:
-        raise ParameterError("command line", "--to", "shifts go one gear up or down")
+        raise UsageError("--to", "shifts go one gear up or down")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cal = calibration(args)
-    if not args.realtime and (args.interface or args.channel or args.bus_kwargs):
-        raise ParameterError("command line", "--interface", "a bus is only used with "
-                             "--realtime (without it the nodes run in lockstep in-process)")
+    given = bus_options_given(args)
+    if not args.realtime and given:
+        raise UsageError(given[0], "a bus is only used with --realtime (without it the "
+                         "nodes run in lockstep in-process)")
     if args.realtime:
         res = _run_realtime(args, out, cal)
     else:
-        res = run_shift(args.gear_from, args.gear_to, args.strategy, args.pedal / 100.0,
+        res = run_shift(args.gear_from, args.gear_to, args.strategy, args.pedal * PERCENT,
                         params, cal, start_rpm=args.start_rpm, shift_rpm=args.shift_rpm,
                         log_path=out / "bus.log")
     kpis = kpis_of(res, args.gear_from, args.gear_to)
@@ -119,55 +97,16 @@ def run(args: argparse.Namespace) -> int:
 def _run_realtime(args: argparse.Namespace, out: Path, cal: ShiftCalibration) -> SystemResult:
     from ecu_tcu.wallclock import run_shift_realtime
 
-    cfg = bus_config(args.interface, args.channel, True, extra=dict(args.bus_kwargs))
+    cfg = bus_config_from_args(args)
     if cfg.get("interface") == "virtual":
-        raise ParameterError("command line", "--interface", "virtual is in-process only; "
-                             "--realtime needs a bus between processes (udp_multicast, "
-                             "socketcan, ...)")
-    bus_args = [a for k in ("interface", "channel") if args.__dict__[k]
-                for a in (f"--{k}", args.__dict__[k])]
-    if args.bus_kwargs:
-        bus_args += ["--bus-kwargs", *(f"{k}={v}" for k, v in args.bus_kwargs)]
+        raise UsageError("--interface", "virtual is in-process only; "
+                         "--realtime needs a bus between processes (udp_multicast, "
+                         "socketcan, ...)")
+    bus_args = bus_argv(args)
     opening = cal.clutch_opening if args.clutch_opening is not None else None
     return run_shift_realtime(args.gear_from, args.gear_to, out, bus_args, cfg, args.strategy,
-                              args.pedal / 100.0, opening, args.start_rpm, args.shift_rpm,
+                              args.pedal * PERCENT, opening, args.start_rpm, args.shift_rpm,
                               params_path=args.params)
-
-
-def kpis_of(res: SystemResult, gear_from: int, gear_to: int) -> dict:
-    tr = ShiftTrace(
-        t=res.t, accel=res.out("vehicle_accel"), driveshaft_torque=res.out("driveshaft_torque"),
-        engine_speed=res.out("engine_speed"), input_shaft_speed=res.out("input_shaft_speed"),
-        clutch_primary_speed=res.out("clutch_primary_speed"),
-        clutch_secondary_speed=res.out("clutch_secondary_speed"),
-        sync_slip=res.out("sync_slip"), engaged_gear=res.out("engaged_gear"),
-        energy_clutch=res.out("energy_clutch"), energy_sync=res.out("energy_sync"),
-        phase=res.phase, phase_names=phase_names(), t_request=res.t_request)
-    k = shift_kpis(tr, gear_from=gear_from, gear_to=gear_to)
-    k["aborted"] = bool(res.fault)
-    if res.fault:
-        k["abort_reason"] = res.fault
-    return k
-
-
-def kpi_table(columns: dict[str, dict]) -> str:
-    names = list(columns)
-    w = max(14, *(len(n) for n in names)) + 2
-    lines = [f"{'KPI':34s}{'unit':>9s}" + "".join(f"{n:>{w}s}" for n in names)]
-    for key, label, scale, unit in KPI_ROWS:
-        row = f"{label:34s}{unit:>9s}"
-        for n in names:
-            v = columns[n].get(key, float("nan"))
-            row += f"{v * scale:>{w}.1f}" if isinstance(v, (int, float)) else f"{'-':>{w}s}"
-        lines.append(row)
-    phases = sorted({k for c in columns.values() for k in c if k.startswith("phase_")})
-    for key in phases:
-        row = f"{'  ' + key[6:-2] + ' phase':34s}{'ms':>9s}"
-        for n in names:
-            v = columns[n].get(key, float("nan"))
-            row += f"{v * 1e3:>{w}.1f}"
-        lines.append(row)
-    return "\n".join(lines)
 
 
 def write_outputs(out: Path, res: SystemResult, kpis: dict) -> None:
@@ -183,7 +122,9 @@ def write_outputs(out: Path, res: SystemResult, kpis: dict) -> None:
     plot_shift(out / "shift.png", res, kpis)
 
 
-def plot_shift(path: Path, res: SystemResult, kpis: dict, title: str = "") -> None:
+def plot_shift(path: Path, res: SystemResult, kpis: dict) -> None:
+    """Thesis Fig. 36 layout: speeds, torques, demands, fork positions, and what the
+    driver feels (acceleration, driveshaft torque)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -192,7 +133,7 @@ def plot_shift(path: Path, res: SystemResult, kpis: dict, title: str = "") -> No
     fig, ax = plt.subplots(5, 1, figsize=(10, 14), sharex=True)
     for name, label in (("engine_speed", "engine"), ("clutch_primary_speed", "clutch primary"),
                         ("clutch_secondary_speed", "clutch secondary")):
-        ax[0].plot(t, res.out(name) * RPM, lw=1, label=label)
+        ax[0].plot(t, res.out(name) / RPM, lw=1, label=label)
     ax[0].set_ylabel("speed, rpm")
     ax[0].set_title("a) speeds", loc="left", fontsize=10)
     ax[1].plot(t, res.out("engine_torque_mean"), lw=1, label="engine (cycle mean)")
@@ -200,13 +141,13 @@ def plot_shift(path: Path, res: SystemResult, kpis: dict, title: str = "") -> No
     ax[1].plot(t, res.out("emotor_torque"), lw=1, label="e-motor")
     ax[1].set_ylabel("torque, N*m")
     ax[1].set_title("b) torques", loc="left", fontsize=10)
-    ax[2].plot(t, 100 * res.ecu[:, 0], lw=1, label="throttle, %")
-    ax[2].plot(t, 100 * res.clutch_demand, lw=1, label="clutch demand, %")
-    ax[2].plot(t, np.degrees(res.ecu[:, 1]), lw=1, label="ignition retard, deg")
-    ax[2].plot(t, 100 * res.ecu[:, 3], lw=1, label="e-motor demand, %")
+    ax[2].plot(t, res.ecu[:, 0] / PERCENT, lw=1, label="throttle, %")
+    ax[2].plot(t, res.clutch_demand / PERCENT, lw=1, label="clutch demand, %")
+    ax[2].plot(t, res.ecu[:, 1] / DEG, lw=1, label="ignition retard, deg")
+    ax[2].plot(t, res.ecu[:, 3] / PERCENT, lw=1, label="e-motor demand, %")
     ax[2].set_title("c) demands", loc="left", fontsize=10)
     for r in "abcd":
-        ax[3].plot(t, 1e3 * res.out(f"fork_{r}"), lw=1, label=f"fork {r.upper()}")
+        ax[3].plot(t, res.out(f"fork_{r}") / UNITS["mm"][1], lw=1, label=f"fork {r.upper()}")
     ax[3].set_ylabel("position, mm")
     ax[3].set_title("d) shift fork positions", loc="left", fontsize=10)
     ax[4].plot(t, res.out("vehicle_accel"), lw=1, label="acceleration, m/s^2")
@@ -218,7 +159,7 @@ def plot_shift(path: Path, res: SystemResult, kpis: dict, title: str = "") -> No
         a.legend(fontsize=8, loc="upper right")
         a.axvline(res.t_request, color="grey", lw=0.8, ls=":")
     st = kpis.get("shift_time_s", float("nan"))
-    fig.suptitle(title or f"shift, shift time {st * 1e3:.0f} ms")
+    fig.suptitle(f"shift, shift time {st / MS:.0f} ms")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -15,14 +15,18 @@ import argparse
 
 import numpy as np
 
+from ecu_tcu.commands.node_common import add_node_options, run_node
 from ecu_tcu.driver import PaddleDriver
+from ecu_tcu.errors import ControllerError
 from ecu_tcu.nodes import DriverNode
-from hil.commands.node_common import add_bus_options, run_node
+from hil.errors import UsageError
 from plant.errors import ParameterError
 from plant.params import parse_toml, read_text_file
-from plant.units import RPM
+from plant.units import PERCENT, RPM
 
 TABLES = ("accelerator", "brake", "grade", "drive_mode")
+
+ERRORS = (ControllerError,)     # reported by hil.cli like its own errors
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pedal", type=float, default=100.0, help="with --paddle: pedal, %% [100]")
     p.add_argument("--shift-rpm", type=float, default=6800.0,
                    help="with --paddle: engine speed of the upshift pull [6800]")
-    add_bus_options(p)
+    add_node_options(p)
     p.set_defaults(func=run)
 
 
@@ -68,16 +72,16 @@ def load_driver_scenario(path: str):
             return float(np.interp(t, tt, vv))
         req = 1 if any(u <= t < u + 0.05 for u in ups) else \
             2 if any(u <= t < u + 0.05 for u in downs) else 0
-        return {"AcceleratorPedal": at("accelerator", 0.0) / 100.0,
-                "BrakePedal": at("brake", 0.0) / 100.0, "ShiftRequest": req,
-                "DriveMode": round(at("drive_mode", 1.0)), "RoadGrade": at("grade", 0.0) / 100.0}
+        return {"AcceleratorPedal": at("accelerator", 0.0) * PERCENT,
+                "BrakePedal": at("brake", 0.0) * PERCENT, "ShiftRequest": req,
+                "DriveMode": round(at("drive_mode", 1.0)), "RoadGrade": at("grade", 0.0) * PERCENT}
     return inputs
 
 
 def run(args: argparse.Namespace) -> int:
     if (args.scenario is None) == (args.paddle is None):
-        raise ParameterError("command line", "scenario", "give a scenario file or --paddle, "
-                             "not both")
+        raise UsageError("scenario", "give a scenario file or --paddle, "
+                         "not both")
     if args.scenario is not None:
         inputs = load_driver_scenario(args.scenario)
         node, n = run_node(args, lambda bus, codec, e2e: DriverNode(bus, codec, e2e, inputs))
@@ -89,9 +93,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _paddle_node(args: argparse.Namespace):
     if not 0.0 <= args.pedal <= 100.0:
-        raise ParameterError("command line", "--pedal", f"value {args.pedal} out of range "
-                             "[0, 100]")
-    paddle = PaddleDriver(args.paddle == "up", args.pedal / 100.0, args.shift_rpm * RPM)
+        raise UsageError("--pedal", f"value {args.pedal} out of range "
+                         "[0, 100]")
+    paddle = PaddleDriver(args.paddle == "up", args.pedal * PERCENT, args.shift_rpm * RPM)
     start = {}
 
     def make(bus, codec, e2e):

@@ -1,0 +1,51 @@
+"""What the controller commands share: the nodes' options (ecu, tcu, driver), running
+a node in real time, the shift calibration from options (tcu, shift)."""
+
+from __future__ import annotations
+
+import argparse
+
+from ecu_tcu.runner import run_realtime
+from ecu_tcu.strategies import ShiftCalibration
+from hil.bus import add_bus_options, bus_config_from_args, open_bus
+from hil.errors import UsageError
+from hil.mapping import load_contract
+from plant.units import PERCENT
+
+
+def add_node_options(p: argparse.ArgumentParser) -> None:
+    """The bus options (:func:`hil.bus.add_bus_options`), duration and parameters."""
+    add_bus_options(p)
+    p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    p.add_argument("--params", default=None, help="plant parameter file (the controllers' "
+                   "calibration data) [built-in]")
+
+
+def open_node_bus(args: argparse.Namespace):
+    """(bus, DBC codec, E2E configs) for a node."""
+    contract = load_contract()
+    bus = open_bus(**bus_config_from_args(args))
+    return bus, contract.codec, contract.e2e
+
+
+def run_node(args: argparse.Namespace, make_node):
+    """Open the bus, build the node with make_node(bus, codec, e2e), run it in real
+    time until stopped; the bus is always shut down. Returns (node, ticks)."""
+    bus, codec, e2e = open_node_bus(args)
+    try:
+        node = make_node(bus, codec, e2e)
+        ticks = run_realtime(node.step, args.duration)
+    finally:
+        bus.shutdown()
+    return node, ticks
+
+
+def calibration(args: argparse.Namespace) -> ShiftCalibration:
+    """The shift calibration, with ``--clutch-opening`` (%) if given."""
+    cal = ShiftCalibration()
+    if args.clutch_opening is not None:
+        if not 0.0 <= args.clutch_opening <= 100.0:
+            raise UsageError("--clutch-opening",
+                             f"value {args.clutch_opening} out of range [0, 100]")
+        cal.clutch_opening = args.clutch_opening * PERCENT
+    return cal
