@@ -5,7 +5,9 @@
    TCU/ECU would; each phase of the server's tick is timed:
    rx + screen + E2E + decode, supervision, plant step, encode + E2E + send, and the
    log writes, which come after the frames are out (hil/server.py).
-2. Wall clock (default 30 s): ``amt-hil serve`` in its own process on udp_multicast
+2. Wall clock (default 30 s; the script runs itself in a private network namespace,
+   tools/private_network.py, so the multicast stays on this machine):
+   ``amt-hil serve`` in its own process on udp_multicast
    with the same traffic from this process; its summary gives tick lateness
    p50/p99/p99.9/max, overruns and tick compute time.
 3. The floor: benchmarks/busywait.c, a minimal C loop on the same absolute-deadline
@@ -38,6 +40,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
+
+import private_network  # noqa: E402
 
 from hil.node import ContractClient as Client  # noqa: E402
 from hil.clock import VirtualClock  # noqa: E402
@@ -158,6 +163,7 @@ def c_floor(seconds: float, tmp: Path) -> dict | None:
 
 
 def main() -> None:
+    private_network.reexec_inside()   # udp_multicast stays on this machine
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--ticks", type=int, default=20000, help="lockstep ticks for the breakdown")

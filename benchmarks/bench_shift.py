@@ -6,6 +6,8 @@
    times their steps.
 2. Wall clock (four processes on udp_multicast, as in the cross-process test): the
    CPU time each process used over the run (os.wait4 rusage), as a share of one core.
+   The script runs itself in a private network namespace (tools/private_network.py)
+   so the multicast stays on this machine.
 
 Target (issue 5): lockstep at least 20x faster than real time.
 
@@ -23,6 +25,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
+
+import private_network  # noqa: E402
 
 from ecu_tcu import nodes as N  # noqa: E402
 from ecu_tcu.system import run_shift  # noqa: E402
@@ -92,6 +97,7 @@ def wall_clock(seconds: float = 8.0) -> dict[str, float]:
 
 
 def main() -> None:
+    private_network.reexec_inside()   # udp_multicast stays on this machine
     sim, wall = lockstep_speed()
     print(f"lockstep 1->2 upshift: {sim:.2f} s simulated in {wall:.3f} s wall time (best of "
           f"5), real-time factor {sim / wall:.1f} (target >= 20: "

@@ -1,13 +1,21 @@
-"""Shared fixtures: the default parameter set and the packed engine data."""
+"""Shared fixtures (the default parameter set, the packed engine data, a multicast
+group of its own) and the private network namespace of udp_multicast tests."""
 
 from __future__ import annotations
 
 import json
 import os
 import socket
+import subprocess
+import sys
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tools"))
+import private_network  # noqa: E402
 
 from plant import engine as E
 from plant.params import load_params
@@ -37,15 +45,53 @@ def no_leaked_virtual_channels():
     assert not leaked, f"virtual buses left open (channel: count): {leaked}"
 
 
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "private_network: sends udp_multicast, so it runs in a private network "
+        "namespace (tools/private_network.py) and nothing leaves this machine; skipped "
+        "where none can be made")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Outside a namespace, a private_network test runs as its own pytest process
+    inside a new one (its body never runs out here)."""
+    if private_network.inside():
+        return
+    for item in items:
+        if item.get_closest_marker("private_network"):
+            item.runtest = (lambda item=item: _run_in_private_network(item))
+
+
+def _run_in_private_network(item) -> None:
+    why = private_network.unavailable()
+    if why:
+        pytest.skip(f"no private network namespace for udp_multicast: {why}")
+    cmd = private_network.prefix() + [sys.executable, "-m", "pytest", "-q", "-p",
+                                      "no:cacheprovider", item.nodeid]
+    res = subprocess.run(cmd, cwd=ROOT, env=private_network.environment(),
+                         capture_output=True, text=True, timeout=600)
+    summary = (res.stdout.strip().splitlines() or [""])[-1]
+    if res.returncode == 0 and " passed" not in summary and "skipped" in summary:
+        pytest.skip(f"inside the private network namespace: {summary}")
+    assert res.returncode == 0 and " passed" in summary, (
+        f"in a private network namespace:\n{res.stdout[-6000:]}\n{res.stderr[-3000:]}")
+
+
 @pytest.fixture
-def udp_group():
-    """A multicast group and a UDP port of its own for a cross-process test.
+def udp_group(request):
+    """A multicast group and a UDP port of its own for a cross-process test, inside a
+    private network namespace (mark the test ``private_network``).
 
     python-can's udp_multicast sockets bind their port on all addresses, so on Linux
     (IP_MULTICAST_ALL) they also receive every other group joined on this host on
     that port: two runs of these tests at once would hear each other's plants. Child
     processes get the port through python-can's CAN_CONFIG environment variable.
     """
+    assert request.node.get_closest_marker("private_network"), (
+        "udp_multicast outside a private network namespace would leave this machine: "
+        "mark the test private_network")
+    if not private_network.inside():
+        return None           # the body runs in the namespace's own pytest process
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("", 0))
         port = s.getsockname()[1]

@@ -14,8 +14,9 @@ import can
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-pytestmark = pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1",
-                                reason="wall-clock test: runs once, in the JIT pass")
+pytestmark = [pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1",
+                                 reason="wall-clock test: runs once, in the JIT pass"),
+              pytest.mark.private_network]
 
 
 def _cli(*args: str) -> list[str]:

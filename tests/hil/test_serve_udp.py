@@ -18,8 +18,9 @@ from hil.mapping import load_contract
 from hil.node import ContractClient
 
 ROOT = Path(__file__).resolve().parents[2]
-pytestmark = pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1",
-                                reason="wall-clock test: runs once, in the JIT pass")
+pytestmark = [pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1",
+                                 reason="wall-clock test: runs once, in the JIT pass"),
+              pytest.mark.private_network]
 
 
 def test_server_process_answers_and_shuts_down_cleanly(tmp_path, udp_group):
