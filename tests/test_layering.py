@@ -83,6 +83,31 @@ def plant_internals_used(package: str = "ecu_tcu") -> list[str]:
     return bad
 
 
+COMPONENTS = ("engine", "emotor", "clutch", "transmission", "driveline", "vehicle")
+ALLOWED_COMPONENT_IMPORTS = {("engine", "emotor")}   # the P1 motor sits on the crank
+
+
+def component_cross_imports() -> list[str]:
+    """Imports of one plant component by another, or of plant.plant by a component."""
+    bad = []
+    for path, module in sources("plant"):
+        me = module.split(".")[-1]
+        if me not in COMPONENTS:
+            continue
+        for line, imported, _name in imports(path, module):
+            other = imported.split(".")[1] if imported.startswith("plant.") else ""
+            if other == "plant" or (other in COMPONENTS and other != me
+                                    and (me, other) not in ALLOWED_COMPONENT_IMPORTS):
+                bad.append(f"{path.relative_to(ROOT)}:{line}: imports {imported}")
+    return bad
+
+
+def test_plant_components_do_not_import_each_other():
+    """Components share only the foundations and shared vectors below them
+    (layout, ledger, signals, ...), so each can be read and changed on its own."""
+    assert component_cross_imports() == []
+
+
 def test_every_package_has_sources():
     for package in PACKAGES:
         assert len(list(sources(package))) > 3, package
