@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import csv
-import math
 
 import numpy as np
 import pytest
 
 from hil.cli import main
+from plant.units import RPM
 
 
 def _read(path):
@@ -40,7 +40,7 @@ def test_emotor_adds_its_available_torque(tmp_path, params):
                  "--out", str(out)]) == 0
     c = _read(out)
     m = params.emotor
-    w = 2000 * math.pi / 30
+    w = 2000 * RPM
     expect = 0.5 * min(m.gear_ratio * m.max_torque, m.max_power / w)
     assert c["emotor_Nm"].mean() == pytest.approx(expect, rel=1e-4)
 

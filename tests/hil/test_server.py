@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 import itertools
-import math
 
 import can
 import pytest
 
-from hil.node import ContractClient as Client
 from hil.clock import VirtualClock
 from hil.mapping import load_contract
+from hil.node import ContractClient as Client
 from hil.server import PlantServer
 from plant import signals as S
 from plant.plant import OperatingPoint, Plant
+from plant.units import RPM
 
 _channels = itertools.count()
 
@@ -55,7 +55,7 @@ def test_control_frames_reach_the_plant_and_sensor_frames_come_back(rig):
     assert u[S.INPUT_INDEX["throttle"]] == pytest.approx(0.30, abs=1e-12)
     assert u[S.INPUT_INDEX["line_valve"]] == pytest.approx(1.0, abs=1e-12)
     fast = client.last("PLANT_Fast")
-    rpm = server.plant.output("engine_speed") * 30 / math.pi
+    rpm = server.plant.output("engine_speed") / RPM
     assert fast["EngineSpeed"] == pytest.approx(rpm, abs=0.125 + 1e-9)
 
 
