@@ -5,8 +5,9 @@ Hierarchy (modelled on python-can's ``can.exceptions``)::
     PlantError                  root of everything the plant raises
      +-- ParameterError         (also ValueError) a bad parameter file or value
      +-- PlantStateError        (also RuntimeError) a lifecycle call in the wrong state
-     +-- SyncCalibrationError   (also RuntimeError) a reference shift does not
-                                synchronise, or a sync-time target cannot be met
+     +-- SyncCalibrationError   (also ValueError) the parameter set's reference shift
+                                does not synchronise, or a sync-time target cannot
+                                be met within the cone-friction range
 """
 
 from __future__ import annotations
@@ -34,5 +35,5 @@ class PlantStateError(PlantError, RuntimeError):
     """A lifecycle method was called in a state that does not allow it."""
 
 
-class SyncCalibrationError(PlantError, RuntimeError):
+class SyncCalibrationError(PlantError, ValueError):
     """A reference shift does not synchronise, or a sync-time target cannot be met."""
