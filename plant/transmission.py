@@ -52,7 +52,6 @@ from plant.signals import Output
 from plant.params import DrivelineParams, TransmissionParams
 from plant.tables import interp1_clamped
 
-N_GEARS_MAX = 8
 V_STICK = 1e-3       # m/s, Karnopp stick band of the rails
 CLASH_SLIP = 20.0    # rad/s at the idler (~190 rpm): above, back-tapered dog teeth ratchet (clash)
 
