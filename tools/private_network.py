@@ -2,8 +2,8 @@
 
 python-can's udp_multicast sends through the default route's interface (eth0 on
 these machines, TTL 1): traffic onto the local network. Tests and benchmarks that
-use it run inside a fresh network namespace instead (``unshare -n``, root or user
-namespaces needed) whose only interface is loopback, with multicast enabled and
+use it run inside a fresh network namespace instead (``unshare -n`` as root,
+``unshare -rn`` as a normal user with user namespaces) whose only interface is loopback, with multicast enabled and
 routed there (DESIGN.md, "Facts about these machines"). Runs are then isolated from
 each other as well, and a send+receive is cheaper than through eth0.
 
@@ -29,23 +29,35 @@ def inside() -> bool:
     return os.environ.get(INSIDE) == "1"
 
 
+FLAVOURS = (("unshare", "-n"), ("unshare", "-rn"))   # root; a user in a user namespace
+
+
 @functools.cache
-def unavailable() -> str:
-    """Why no private network namespace can be made here ("" if one can)."""
+def _working() -> tuple[tuple[str, ...] | None, str]:
+    """(the first unshare invocation that can set the namespace up, why none can)."""
     missing = [tool for tool in ("unshare", "ip") if shutil.which(tool) is None]
     if missing:
-        return f"{' and '.join(missing)} not found"
-    probe = subprocess.run(["unshare", "-n", "--", "sh", "-c", SETUP],
-                           capture_output=True, text=True)
-    if probe.returncode != 0:
-        return f"unshare -n failed: {probe.stderr.strip() or probe.returncode}"
-    return ""
+        return None, f"{' and '.join(missing)} not found"
+    errors = []
+    for flavour in FLAVOURS:
+        probe = subprocess.run([*flavour, "--", "sh", "-c", SETUP], capture_output=True,
+                               text=True)
+        if probe.returncode == 0:
+            return flavour, ""
+        errors.append(f"{' '.join(flavour)}: {probe.stderr.strip() or probe.returncode}")
+    return None, "; ".join(errors)
+
+
+def unavailable() -> str:
+    """Why no private network namespace can be made here ("" if one can)."""
+    return _working()[1]
 
 
 def prefix() -> list[str]:
     """argv prefix that runs a command in a new namespace with multicast on loopback;
-    the command sees INSIDE=1 (pass env=environment())."""
-    return ["unshare", "-n", "--", "sh", "-c", f'{SETUP} && exec "$@"', "sh"]
+    the command sees INSIDE=1 (pass env=environment()). Call unavailable() first."""
+    flavour = _working()[0] or FLAVOURS[0]
+    return [*flavour, "--", "sh", "-c", f'{SETUP} && exec "$@"', "sh"]
 
 
 def environment(base: dict[str, str] | None = None) -> dict[str, str]:
