@@ -18,6 +18,7 @@ from ecu_tcu.errors import ControllerError
 from ecu_tcu.report import KPI_ROWS, MS, kpi_table, kpis_of
 from ecu_tcu.strategies import ShiftCalibration
 from ecu_tcu.system import run_shift
+from hil import cli_values as V
 from hil.errors import UsageError
 from plant.params import load_params
 from plant.units import PERCENT, RPM
@@ -50,9 +51,10 @@ def _openings(text: str) -> list[float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    V.number("--pedal", args.pedal, 0.0, 100.0, "%")
+    out = V.output_dir("--out", args.out)
     params = load_params(args.params)
     openings = _openings(args.openings)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = {"conventional": run_shift(args.gear_from, args.gear_to, "conventional",
                                       args.pedal * PERCENT, params)}

@@ -19,6 +19,7 @@ from ecu_tcu.commands.node_common import add_node_options, run_node
 from ecu_tcu.driver import PaddleDriver
 from ecu_tcu.errors import ControllerError
 from ecu_tcu.nodes import DriverNode
+from hil import cli_values as V
 from hil.errors import UsageError
 from plant.errors import ParameterError
 from plant.params import parse_toml, read_text_file
@@ -79,6 +80,7 @@ def load_driver_scenario(path: str):
 
 
 def run(args: argparse.Namespace) -> int:
+    V.number("--shift-rpm", args.shift_rpm, 0.0, 20000.0, "rpm", lo_open=True)
     if (args.scenario is None) == (args.paddle is None):
         raise UsageError("scenario", "give a scenario file or --paddle, "
                          "not both")

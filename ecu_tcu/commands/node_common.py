@@ -7,6 +7,7 @@ import argparse
 
 from ecu_tcu.runner import run_realtime
 from ecu_tcu.strategies import ShiftCalibration
+from hil import cli_values as V
 from hil.bus import add_bus_options, bus_config_from_args, open_bus
 from hil.errors import UsageError
 from hil.mapping import load_contract
@@ -31,6 +32,7 @@ def open_node_bus(args: argparse.Namespace):
 def run_node(args: argparse.Namespace, make_node):
     """Open the bus, build the node with make_node(bus, codec, e2e), run it in real
     time until stopped; the bus is always shut down. Returns (node, ticks)."""
+    V.number("--duration", args.duration, 0.0, 1e7, "s", lo_open=True)
     bus, codec, e2e = open_node_bus(args)
     try:
         node = make_node(bus, codec, e2e)

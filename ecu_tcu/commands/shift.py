@@ -24,6 +24,7 @@ from ecu_tcu.errors import ControllerError
 from ecu_tcu.report import MS, kpi_table, kpis_of
 from ecu_tcu.strategies import ShiftCalibration, Strategy
 from ecu_tcu.system import SystemResult, run_shift
+from hil import cli_values as V
 from hil.bus import add_bus_options, bus_argv, bus_config_from_args, bus_options_given
 from hil.errors import UsageError
 from plant import signals as S
@@ -62,7 +63,10 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(name, f"gear {g} not in 1..{n}")
     if abs(args.gear_to - args.gear_from) != 1:
         raise UsageError("--to", "shifts go one gear up or down")
-    out = Path(args.out)
+    V.number("--pedal", args.pedal, 0.0, 100.0, "%")
+    V.number("--start-rpm", args.start_rpm, 0.0, 20000.0, "rpm", lo_open=True)
+    V.number("--shift-rpm", args.shift_rpm, 0.0, 20000.0, "rpm", lo_open=True)
+    out = V.output_dir("--out", args.out)
     out.mkdir(parents=True, exist_ok=True)
     cal = calibration(args)
     given = bus_options_given(args)

@@ -10,6 +10,7 @@ from ecu_tcu.errors import ControllerError
 from ecu_tcu.nodes import TcuNode
 from ecu_tcu.strategies import Strategy
 from ecu_tcu.tcu import Tcu
+from hil import cli_values as V
 from plant.params import load_params
 
 ERRORS = (ControllerError,)     # reported by hil.cli like its own errors
@@ -28,6 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    V.output_file("--history", args.history)
     tcu = Tcu(load_params(args.params), args.strategy, calibration(args),
               auto_shift=not args.no_auto)
     node, n = run_node(args, lambda bus, codec, e2e: TcuNode(bus, codec, e2e, tcu))

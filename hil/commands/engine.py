@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil import cli_values as V
 from hil.errors import UsageError
 from plant import engine as E
 from plant.dyno import EngineCommand, Trace, fixed_speed_cycle, inertia_run, throttle_step
@@ -72,6 +73,9 @@ def _command(args: argparse.Namespace, throttle_pct: float) -> EngineCommand:
 
 
 def run(args: argparse.Namespace) -> int:
+    V.number("--duration", args.duration, 0.0, 3600.0, "s", lo_open=True)
+    V.output_file("--out", args.out)
+    V.output_file("--plot", args.plot, {".png", ".pdf", ".svg"})
     params = load_params(args.params)
     if not (math.isfinite(args.speed) and 0 < args.speed <= 10000):
         raise UsageError("--speed", f"value {args.speed} rpm out of "

@@ -12,9 +12,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 
+from hil import cli_values as V
 from hil.bus import add_bus_options, bus_config_from_args, open_bus
 from hil.clock import RealTimeClock, VirtualClock, try_realtime_priority
 from hil.errors import HilError
@@ -68,9 +70,29 @@ def _operating_point(args: argparse.Namespace) -> OperatingPoint:
                           clutch_closed=closed if w is None else False)
 
 
+def check_args(args: argparse.Namespace) -> None:
+    """Every value and output path, before anything is opened or written."""
+    from hil.recorder import SUFFIXES
+
+    V.number("--duration", args.duration, 0.0, 1e7, "s", lo_open=True)
+    V.output_file("--log", args.log, SUFFIXES)
+    V.output_file("--trace", args.trace, {".npz"})
+    V.output_file("--summary-json", args.summary_json)
+    V.integer("--log-max-bytes", args.log_max_bytes, 1, 2 ** 50)
+    V.integer("--log-retention", args.log_retention, 0, 10 ** 6)
+    V.integer("--max-overruns", args.max_overruns, 0, 2 ** 62)
+    V.integer("--realtime-priority", args.realtime_priority, 1, 99)
+    for cpu in args.cpu or ():
+        V.integer("--cpu", cpu, 0, (os.cpu_count() or 1) - 1)
+    V.integer("--gear", args.gear, 0, 7)
+    V.number("--speed", args.speed, 0.0, 500.0, "km/h")
+    V.number("--engine-speed", args.engine_speed, 0.0, 20000.0, "rpm")
+
+
 def run(args: argparse.Namespace) -> int:
     from hil.recorder import Recorder
 
+    check_args(args)
     contract = load_contract(args.dbc, args.mapping, args.e2e)
     plant = Plant(load_params(args.params))
     plant.initialize(_operating_point(args))

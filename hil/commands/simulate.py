@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from hil import cli_values as V
 from hil.scenario import ScenarioResult, load_scenario, run_scenario, tick_count
 from plant import signals as S
 from plant.params import load_params
@@ -48,6 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    V.output_dir("--out", args.out)
+    V.integer("--substeps", args.substeps, 1, 1000)
     scenario = load_scenario(args.scenario)
     params = load_params(args.params)
     n_ticks = tick_count(scenario, params)
