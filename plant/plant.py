@@ -133,6 +133,18 @@ def _tick_constants(u: np.ndarray, sc: PlantScratch, pd: PlantData, dt: float) -
 
 
 @inlined_kernel
+def _coupling_slips(w_e: float, xc: np.ndarray, xt: np.ndarray, xv: np.ndarray,
+                    dp: np.ndarray) -> tuple[float, float, float]:
+    """Speed difference across the crank, input and driveshaft couplings, rad/s
+    (upstream minus downstream), at engine speed w_e."""
+    return (w_e - xc[ClutchState.primary_speed],
+            xc[ClutchState.secondary_speed] - xt[TransState.input_speed],
+            driveshaft_speed_difference(xt[TransState.output_speed],
+                                        xv[VehicleState.wheel_speed_l],
+                                        xv[VehicleState.wheel_speed_r], dp))
+
+
+@inlined_kernel
 def plant_substep(x: PlantState, u: np.ndarray, sc: PlantScratch, pd: PlantData,
                   dt: float) -> None:
     """Advance the whole plant by one substep dt (s): coupling torques from the state
@@ -141,11 +153,7 @@ def plant_substep(x: PlantState, u: np.ndarray, sc: PlantScratch, pd: PlantData,
     eo, k = sc.engine_out, sc.engine_tick
     f_axial = sc.trans_tick[TransTick.f_axial:TransTick.f_axial + N_RAILS]
     w_e = xe[EngineState.omega]
-    dw_crank = w_e - xc[ClutchState.primary_speed]
-    dw_input = xc[ClutchState.secondary_speed] - xt[TransState.input_speed]
-    dw_ds = driveshaft_speed_difference(xt[TransState.output_speed],
-                                        xv[VehicleState.wheel_speed_l],
-                                        xv[VehicleState.wheel_speed_r], pd.driveline)
+    dw_crank, dw_input, dw_ds = _coupling_slips(w_e, xc, xt, xv, pd.driveline)
     t1, t2, t_ds = coupling_torques(xk, dw_crank, dw_input, dw_ds, pd.driveline)
     # engine and motor, loaded by the crank coupling
     sc.engine_in[EngineIn.load] = t1
@@ -163,12 +171,9 @@ def plant_substep(x: PlantState, u: np.ndarray, sc: PlantScratch, pd: PlantData,
     rails_step(xt, xl, f_axial, pd.trans, dt)
     wheels_and_body_step(xv, xl, u[Input.grade], u[Input.brake], t_ds, pd.vehicle, dt)
     # coupling twists with the new speeds, damper losses
-    twist_step(xk, xl, w_e_new - xc[ClutchState.primary_speed],
-               xc[ClutchState.secondary_speed] - xt[TransState.input_speed],
-               driveshaft_speed_difference(xt[TransState.output_speed],
-                                           xv[VehicleState.wheel_speed_l],
-                                           xv[VehicleState.wheel_speed_r], pd.driveline),
-               dw_crank, dw_input, dw_ds, pd.driveline, dt)
+    dw_crank_new, dw_input_new, dw_ds_new = _coupling_slips(w_e_new, xc, xt, xv, pd.driveline)
+    twist_step(xk, xl, dw_crank_new, dw_input_new, dw_ds_new, dw_crank, dw_input, dw_ds,
+               pd.driveline, dt)
     xk[DrivelineState.driveshaft_torque] = t_ds
     xl[Ledger.time] += dt
     _faults(xe, xt, xl, eo, ed)
