@@ -10,7 +10,9 @@ inherit the matching built-in, ``raise ... from err``)::
      +-- BusOpenError           (also OSError) the CAN bus could not be opened
      +-- CommandLoadError       (also ImportError) a registered command cannot be loaded
      +-- ServerAbort            (also RuntimeError) the real-time loop gave up
-                                (more overruns than --max-overruns)
+     |                          (more overruns than --max-overruns)
+     +-- HostStateError         (also RuntimeError) a hil.host.PlantHost call out of
+                                order (tick while its thread runs, start after stop)
 
 Parameter-file problems stay :class:`plant.errors.ParameterError`. The command line
 turns errors into exit codes by the built-in they inherit (:func:`hil.cli.exit_code`):
@@ -54,3 +56,7 @@ class CommandLoadError(HilError, ImportError):
 
 class ServerAbort(HilError, RuntimeError):
     """The server stopped itself, e.g. because real time could not be kept."""
+
+
+class HostStateError(HilError, RuntimeError):
+    """A :class:`hil.host.PlantHost` method called in the wrong state."""
