@@ -50,6 +50,7 @@ HERE = Path(__file__).resolve().parent
 DEFAULT_DBC = HERE.parent / "dbc" / "powertrain.dbc"
 
 TICK = 1e-3                 # s, the 1 ms cycle of TCU_Valves and ECU_Control
+TIMEOUT = 3 * TICK          # s: the plant substitutes a message missing this long
 FULL_CURRENT = 1000.0       # mA: 40 bar chamber valve, 60 bar line valve (contract.md)
 END_POSITION = 8.5          # mm, fork in gear
 NEUTRAL_BAND = 1.5          # mm: inside the 2.5 mm free travel, the interlock releases
@@ -308,7 +309,15 @@ def run(bus: can.BusABC, tcu: OutsideTcu, hold: float, wait: float) -> dict:
     due = time.perf_counter()
     t_done = None
     error = ""
+    ticks, late, worst, prev = 0, 0, 0.0, None
     while True:
+        t_iter = time.perf_counter()
+        if prev is not None and tcu.phase != "wait":
+            gap = t_iter - prev
+            worst = max(worst, gap)
+            late += gap > TIMEOUT      # the plant will count a timeout
+        prev = t_iter
+        ticks += 1
         while (m := bus.recv(timeout=0)) is not None:
             if m.arbitration_id in tcu.plant_ids:
                 last_plant = time.monotonic()
@@ -333,15 +342,14 @@ def run(bus: can.BusABC, tcu: OutsideTcu, hold: float, wait: float) -> dict:
         except RuntimeError as err:
             error = str(err)
             break
-        due += TICK
+        due += TICK                        # absolute deadlines, never sleep(dt)
         now = time.perf_counter()
-        if due - now > 2e-4:
-            time.sleep(due - now - 2e-4)   # sleep, then spin the last 0.2 ms
-        while time.perf_counter() < due:
-            pass
-        if time.perf_counter() - due > 5 * TICK:
-            due = time.perf_counter()      # far behind: skip, do not burst
+        if due > now:
+            time.sleep(due - now)          # a sleep wakes ~0.1 ms late: fine for a TCU
+        elif now - due > 5 * TICK:
+            due = now                      # far behind: skip, do not burst
     report = tcu.report()
+    report["loop"] = {"ticks": ticks, "gaps_over_timeout": late, "worst_gap_ms": round(worst * 1e3, 3)}
     if error:
         report["error"] = error
     return report
