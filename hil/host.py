@@ -46,6 +46,9 @@ from plant.params import PlantParams, load_params
 from plant.plant import OperatingPoint, Plant
 
 SWITCH_INTERVAL = 2e-4     # s: GIL hand-over while the real-time thread runs
+# what `amt-hil serve` starts from without options: 1st gear, standing, clutch open,
+# engine at idle
+DEFAULT_OPERATING_POINT = OperatingPoint(gear=1, vehicle_speed=0.0, clutch_closed=False)
 
 
 class PlantHost:
@@ -53,7 +56,8 @@ class PlantHost:
 
     plant: an initialized :class:`Plant` (then params and operating_point are
     ignored), or None: a plant with ``params`` (default parameter set) initialized
-    at ``operating_point`` (default: 1st gear, standing, idle). dbc, mapping, e2e:
+    at ``operating_point`` (SI units; default :data:`DEFAULT_OPERATING_POINT`, as
+    ``amt-hil serve``: 1st gear, standing, clutch open, engine at idle). dbc, mapping, e2e:
     as ``amt-hil serve --dbc --mapping --e2e`` (defaults: the shipped contract), or
     a compiled ``contract``. log: a frame log (.log candump, .asc, .blf). config:
     :class:`ServerConfig` (``max_overruns`` ...).
@@ -68,7 +72,7 @@ class PlantHost:
         self.contract = contract or load_contract(dbc, mapping, e2e)
         if plant is None:
             plant = Plant(params if params is not None else load_params())
-            plant.initialize(operating_point or OperatingPoint())
+            plant.initialize(operating_point or DEFAULT_OPERATING_POINT)
         self.plant = plant
         self.bus = bus
         self.realtime = realtime
