@@ -61,6 +61,14 @@ GEAR_VALVE = {1: ("A", "Minus"), 2: ("B", "Minus"), 3: ("A", "Plus"), 4: ("B", "
               5: ("C", "Minus"), 6: ("D", "Minus"), 7: ("C", "Plus")}
 
 
+# our phases -> the DBC's value table of TCU_Valves.ShiftPhase (status for logs only)
+PHASE_ON_BUS = {"wait": "Drive", "engage": "Sync", "clutch_in": "ClutchIn", "drive": "Drive",
+                "torque_down": "TorqueDown", "clutch_open": "TorqueDown",
+                "gear_out": "GearOut", "gear_in": "Sync", "clutch_close": "ClutchIn",
+                "done": "Drive"}
+SHIFTING = ("torque_down", "clutch_open", "gear_out", "gear_in", "clutch_close", "done")
+
+
 class E2ESeal:
     """AUTOSAR E2E profile 2 sender state of one message (the sidecar's entry)."""
 
@@ -90,6 +98,8 @@ class OutsideTcu:
                     for name in ("TCU_Valves", "ECU_Control", "TCU_TorqueRequest")}
         self.seal = {name: E2ESeal(e2e[name]) for name in self.msg if name in e2e}
         self.plant_ids = {m.frame_id: m for m in db.messages if m.senders == ["PLANT"]}
+        choices = self.msg["TCU_Valves"].get_signal_by_name("ShiftPhase").choices
+        self.shift_phase = {str(name): value for value, name in choices.items()}
         self.sensors: dict[str, float] = {}
         self.phase = "wait"
         self.t_phase = 0.0
@@ -133,6 +143,9 @@ class OutsideTcu:
                 return []                        # the plant is not talking yet
             self.t0 = now
             gear = int(s["EngagedGear"])
+            if gear not in (0, self.from_gear):
+                raise RuntimeError(f"the plant is in gear {gear}: start it in neutral or "
+                                   f"gear {self.from_gear} (amt-hil serve --gear)")
             self.enter("drive" if gear == self.from_gear else "engage", now)
         dt = now - self.t_phase
         gear = int(s["EngagedGear"])
@@ -217,9 +230,9 @@ class OutsideTcu:
         self.k += 1
         out = [self.frame("TCU_Valves", {
             "LineValveCurrent": FULL_CURRENT, **self.valves,
-            "ClutchPositionDemand": self.clutch, "ShiftPhase": 0,
-            "TargetGear": self.to_gear if self.phase not in ("wait", "engage", "clutch_in",
-                                                              "drive") else self.from_gear})]
+            "ClutchPositionDemand": self.clutch,
+            "ShiftPhase": self.shift_phase[PHASE_ON_BUS[self.phase]],
+            "TargetGear": self.to_gear if self.phase in SHIFTING else self.from_gear})]
         if self.own_ecu:
             out.append(self.frame("ECU_Control", {
                 "ThrottleDemand": self.throttle, "IgnitionRetard": 0.0, "IgnitionCut": 0,

@@ -5,17 +5,34 @@ shifts 1->2 over the bus, and the server counts no E2E error and no timeout."""
 from __future__ import annotations
 
 import ast
+import importlib.util
+import itertools
 import json
 import os
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
+import can
+import cantools
 import pytest
+
+from hil.host import PlantHost
+from plant.plant import OperatingPoint
+from plant.units import KMH
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "outside_tcu.py"
 PROJECT = {"plant", "hil", "ecu_tcu"}
+_channels = itertools.count()
+
+
+def _example():
+    spec = importlib.util.spec_from_file_location("outside_tcu", EXAMPLE)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def test_the_example_uses_python_can_and_cantools_only():
@@ -27,6 +44,42 @@ def test_the_example_uses_python_can_and_cantools_only():
     third_party = roots - set(sys.stdlib_module_names) - {"__future__"}
     assert third_party == {"can", "cantools"}, third_party
     assert not roots & PROJECT
+
+
+def test_outside_tcu_shifts_in_lockstep_with_an_in_process_host():
+    """The example's controller, ticked with a PlantHost in the test's own loop on a
+    virtual bus: deterministic, so the whole sequence is checked exactly once."""
+    ot = _example()
+    db = cantools.database.load_file(ot.DEFAULT_DBC)
+    e2e = tomllib.loads(ot.DEFAULT_DBC.with_suffix(".e2e.toml").read_text())
+    tcu = ot.OutsideTcu(db, e2e, own_ecu=True)
+    ch = f"outside-tcu-{os.getpid()}-{next(_channels)}"
+    with can.Bus(interface="virtual", channel=ch) as plant_bus, \
+            can.Bus(interface="virtual", channel=ch) as tcu_bus:
+        host = PlantHost(plant_bus, realtime=False,
+                         operating_point=OperatingPoint(gear=0, vehicle_speed=30 * KMH,
+                                                        clutch_closed=False))
+        try:
+            for k in range(2500):
+                while (m := tcu_bus.recv(timeout=0)) is not None:
+                    tcu.on_frame(m)
+                for frame in tcu.step(k * 1e-3):
+                    tcu_bus.send(frame)
+                host.tick()
+                if tcu.phase == "done":
+                    break
+        finally:
+            s = host.stop()
+    r = tcu.report()
+    assert r["gears_seen"] == [0, 1, 0, 2] and r["gear_engaged"] == 2, r
+    assert [name for _, name in r["events"]] == [
+        "engage", "clutch_in", "drive", "torque_down", "clutch_open", "gear_out",
+        "gear_in", "clutch_close", "done"]
+    assert 0.0 < r["gear_change_s"] < 0.3, r
+    counts = s["counts"]
+    assert counts.get("e2e_errors", 0) == 0 and counts.get("timeouts", 0) == 0, counts
+    assert counts.get("clamped", 0) == 0 and s["plant_faults"] == [], s
+    assert counts["not_for_plant"] > 0            # TCU_TorqueRequest: for the ECU
 
 
 @pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1",
