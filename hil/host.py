@@ -116,6 +116,9 @@ class PlantHost:
     def tick(self) -> None:
         """One plant tick in the caller's loop (lockstep: ``realtime=False``, not
         started): frames in, plant step, frames due out, log."""
+        if self.realtime:
+            raise HostStateError("PlantHost.tick: lockstep only (realtime=False); a real-time "
+                                 "host paces itself: start() it")
         if self._thread is not None or self._closed:
             raise HostStateError("PlantHost.tick: the host runs in its thread (or is stopped)")
         clock = self.server.clock

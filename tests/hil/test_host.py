@@ -78,6 +78,8 @@ def test_host_thread_in_real_time_with_a_context_manager(contract):
                 client.drain()
                 time.sleep(0.001)
         assert not host.running
+        with pytest.raises(HostStateError, match="lockstep only"):
+            host.tick()
         s = host.summary()
         client.drain()
     assert 300 < s["ticks"] < 1500
