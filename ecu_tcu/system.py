@@ -27,6 +27,7 @@ from hil.lockstep_bus import LockstepVirtualBus
 from hil.mapping import load_contract
 from hil.server import PlantServer
 from plant import signals as S
+from plant.model import vehicle_speed_in_gear
 from plant.params import PlantParams, load_params
 from plant.plant import OperatingPoint, Plant
 from plant.units import RPM
@@ -52,9 +53,10 @@ class SystemResult:
 
 
 def shift_speed_start(params: PlantParams, gear: int, engine_rpm: float) -> float:
-    """Vehicle speed (m/s) at which gear `gear` turns the engine at engine_rpm."""
-    d, v = params.driveline, params.vehicle
-    return engine_rpm * RPM / (d.gear_ratios[gear - 1] * d.final_drive_ratio) * v.wheel_radius
+    """Vehicle speed (m/s) at which gear `gear` turns the engine at engine_rpm
+    (the plant's :func:`plant.model.vehicle_speed_in_gear`, which ``serve --in-gear-rpm``
+    uses too: a synchronised run starts at the same speed, bit for bit)."""
+    return vehicle_speed_in_gear(params, gear, engine_rpm * RPM)
 
 
 def run_shift(gear_from: int, gear_to: int, strategy: str = "conventional",

@@ -11,6 +11,8 @@ inherit the matching built-in, ``raise ... from err``)::
      +-- CommandLoadError       (also ImportError) a registered command cannot be loaded
      +-- ServerAbort            (also RuntimeError) the real-time loop gave up
                                 (more overruns than --max-overruns)
+     +-- SyncError              (also RuntimeError) synchronised lockstep: a node
+                                stopped answering or a data frame was lost
 
 Parameter-file problems stay :class:`plant.errors.ParameterError`. The command line
 turns errors into exit codes by the built-in they inherit (:func:`hil.cli.exit_code`):
@@ -54,3 +56,8 @@ class CommandLoadError(HilError, ImportError):
 
 class ServerAbort(HilError, RuntimeError):
     """The server stopped itself, e.g. because real time could not be kept."""
+
+
+class SyncError(HilError, RuntimeError):
+    """Synchronised lockstep (:mod:`hil.sync_step`): a node did not answer its step,
+    or its received-frame count shows a lost data frame; the run stops."""

@@ -23,6 +23,7 @@ from hil.codec import DbcCodec, MessageCodec, load_dbc
 from hil.e2e import E2EConfig, load_e2e
 from hil.errors import ConfigError
 from hil.paths import default_dbc, e2e_sidecar
+from hil.sync_step import STEP_MESSAGE, SyncBinding, done_message, sync_binding
 from plant import signals as S
 from plant.params import parse_toml, read_text_file
 from plant.units import UNITS
@@ -69,6 +70,8 @@ class Contract:
     # the E2E sidecar, every message it protects (controllers' frames to each other
     # too): loaded once, here, for the server and the nodes alike
     e2e: dict[str, E2EConfig] = field(default_factory=dict)
+    # [sync]: the step frame and the plant's answer of serve --sync (hil/sync_step.py)
+    sync: SyncBinding | None = None
 
     @property
     def tx_ids(self) -> set[tuple[int, bool]]:
@@ -85,8 +88,8 @@ def build_contract(db: Database, e2e: dict[str, E2EConfig], mapping: dict, src: 
     """Compile mapping + DBC + E2E into bindings; raise ConfigError listing all problems."""
     problems: list[str] = []
     codec = DbcCodec(db)
-    unknown = sorted(set(mapping) - {"inputs", "outputs", "failsafe", "fixed"})
-    problems += [f"unknown section [{k}] (allowed: inputs, outputs, failsafe, fixed)"
+    unknown = sorted(set(mapping) - {"inputs", "outputs", "failsafe", "fixed", "sync"})
+    problems += [f"unknown section [{k}] (allowed: inputs, outputs, failsafe, fixed, sync)"
                  for k in unknown]
     fixed = _fixed(mapping.get("fixed", {}), problems)
     rx = _rx_bindings(codec, e2e, mapping.get("inputs", {}), mapping.get("failsafe", {}),
@@ -97,9 +100,24 @@ def build_contract(db: Database, e2e: dict[str, E2EConfig], mapping: dict, src: 
             problems.append(f"inputs.{s.name}: plant input is not mapped (map it in [inputs] "
                             "or give it a value in [fixed])")
     tx = _tx_bindings(codec, e2e, mapping.get("outputs", {}), tick, problems)
+    sync = _sync(codec, mapping["sync"], problems) if "sync" in mapping else None
     if problems:
         raise ConfigError(src, problems)
-    return Contract(codec=codec, rx=rx, tx=tx, fixed=fixed, source=src, e2e=dict(e2e))
+    return Contract(codec=codec, rx=rx, tx=tx, fixed=fixed, source=src, e2e=dict(e2e),
+                    sync=sync)
+
+
+def _sync(codec: DbcCodec, table: dict, problems: list[str]) -> SyncBinding | None:
+    """[sync]: the step message, the plant's answer and the plant's node name."""
+    bad = sorted(set(table) - {"step", "done", "node"})
+    problems += [f"sync.{k}: unknown key (allowed: step, done, node)" for k in bad]
+    vals = {k: table.get(k, d) for k, d in (("step", STEP_MESSAGE), ("node", "PLANT"))}
+    vals["done"] = table.get("done", done_message(str(vals["node"])))
+    for k, v in vals.items():
+        if not isinstance(v, str):
+            problems.append(f"sync.{k}: must be a name, got {v!r}")
+            return None
+    return sync_binding(codec, vals["node"], vals["step"], vals["done"], problems)
 
 
 def _fixed(table: dict, problems: list[str]) -> dict[int, float]:

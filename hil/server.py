@@ -234,6 +234,8 @@ class PlantServer:
         try:
             while not self._stop and self.ticks < n_max:
                 t = self.clock.wait()
+                if t is None:       # a stepped clock's end of run (hil/sync_step.py)
+                    break
                 start = time.perf_counter()
                 self.exchange(t.now)
                 frames_out = time.perf_counter()

@@ -99,3 +99,10 @@ class MotorModel:
 
 
 __all__ = ["EngineModel", "MotorModel"]
+
+
+def vehicle_speed_in_gear(params: PlantParams, gear: int, engine_speed: float) -> float:
+    """Vehicle speed (m/s) at which `gear` (1..n) turns the engine at engine_speed
+    (rad/s) with the clutch closed and no slip: wheel speed x final drive x ratio."""
+    d, v = params.driveline, params.vehicle
+    return engine_speed / (d.gear_ratios[gear - 1] * d.final_drive_ratio) * v.wheel_radius

@@ -6,7 +6,10 @@ data length in bytes with the DLC code, frame type (classic, FD, FD with bit-rat
 switch), cycle time, number of signals, whether the E2E sidecar
 ``<dbc stem>.e2e.toml`` next to the DBC protects it, the worst-case frame time and
 the share of bus time it uses. Then the total load of the periodic messages and
-whether it stays within 50 %.
+whether it stays within 50 %, and, if the DBC has the synchronised-lockstep frames
+(``TESTER_Step``, ``<NODE>_StepDone``), the bus time one stepped tick takes: the
+periodic frames of a tick plus a step frame and an answer per node, which bounds how
+fast ``serve --sync`` can run on a real bus at these rates.
 
 Frame times assume worst-case bit stuffing (see ``hil.busload``: Davis et al. 2007
 for classic CAN, the ISO 11898-1:2015 FD frame format for CAN FD). The bit rates are
@@ -22,6 +25,7 @@ from pathlib import Path
 import cantools
 
 from hil import busload, paths
+from hil.sync_step import STEP_MESSAGE, done_message
 from hil.errors import UsageError
 from plant.errors import ParameterError
 from plant.params import parse_toml, read_text_file
@@ -120,11 +124,37 @@ def format_report(path: Path, db: cantools.database.Database, report: busload.Bu
     if report.excluded:
         lines.append("excluded from the total (no GenMsgCycleTime): "
                      + ", ".join(r.name for r in report.excluded))
+    sync = _sync_line(db, report)
+    if sync:
+        lines.append(sync)
     if e2e is not None:
         unknown = sorted(e2e - set(by_name))
         if unknown:
             lines.append(f"E2E entries without a message in the DBC: {', '.join(unknown)}")
     return "\n".join(lines)
+
+
+def _sync_line(db: cantools.database.Database, report: busload.BusLoadReport) -> str:
+    """Bus time of one tick of synchronised lockstep (serve --sync): one step frame and
+    one answer per node the step frame addresses, on top of the periodic frames."""
+    rows = {r.name: r for r in report.messages}
+    step = rows.get(STEP_MESSAGE)
+    if step is None:
+        return ""
+    sig = next((s for s in db.get_message_by_name(STEP_MESSAGE).signals if s.name == "Node"),
+               None)
+    nodes = [str(v) for v in (sig.choices or {}).values()] if sig is not None else []
+    answers = [rows[done_message(n)] for n in nodes if done_message(n) in rows]
+    if not answers:
+        return ""
+    tick_us = 1e3                                  # the plant's 1 ms tick
+    periodic = report.total_percent / 100.0 * tick_us
+    handshake = sum(step.frame_time_us + a.frame_time_us for a in answers)
+    total = periodic + handshake
+    return (f"synchronised lockstep (serve --sync, {len(answers)} nodes stepped): per "
+            f"simulated tick {periodic:.0f} us of periodic frames + {handshake:.0f} us of "
+            f"steps and answers = {total:.0f} us of bus time: at most "
+            f"{tick_us / total:.2f}x real time on this bus")
 
 
 def _rate(bps: float) -> str:

@@ -5,6 +5,11 @@ go to ``can.Bus``; whatever is left out comes from python-can's config file or
 environment (CAN_INTERFACE, CAN_CHANNEL, ...), so every python-can interface works.
 SIGINT/SIGTERM end the loop after the current tick; the log is closed complete and
 a summary of ticks, overruns and supervision counters is printed.
+
+``--sync``: synchronised lockstep for nodes in other processes. The plant waits for
+``TESTER_Step`` k addressed to it, applies every frame received before it (through
+the normal supervision), runs tick k, sends its due frames and answers with
+``PLANT_StepDone``; it ends on the master's End command (:mod:`hil.sync_step`).
 """
 
 from __future__ import annotations
@@ -17,13 +22,15 @@ import sys
 
 from hil.bus import add_bus_options, bus_config_from_args, open_bus
 from hil.clock import RealTimeClock, VirtualClock, try_realtime_priority
-from hil.errors import HilError
+from hil.errors import ConfigError, HilError, UsageError
 from hil.mapping import load_contract
 from hil.plant_trace import PlantTrace
 from hil.server import PlantServer, ServerConfig
+from hil.sync_step import SteppedClock, SyncPort
 from plant.params import load_params
+from plant.model import vehicle_speed_in_gear
 from plant.plant import OperatingPoint, Plant
-from plant.units import KMH, RPM
+from plant.units import KMH, PERCENT, RPM
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +53,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument("--lockstep", action="store_true",
                    help="virtual clock: as fast as possible, deterministic (no wall clock)")
+    p.add_argument("--sync", action="store_true",
+                   help="synchronised lockstep for outside nodes: one tick per TESTER_Step "
+                        "frame of a test master, answered with PLANT_StepDone; time and "
+                        "timeouts in simulated ticks (README, hil/sync_step.py)")
     p.add_argument("--max-overruns", type=int, default=None,
                    help="abort when more ticks than this start a full period late")
     p.add_argument("--realtime-priority", type=int, default=None, metavar="PRIO",
@@ -56,43 +67,79 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=0.0, help="initial vehicle speed, km/h [0]")
     p.add_argument("--engine-speed", type=float, default=None,
                    help="initial engine speed, rpm [idle, or from gear and speed]")
+    p.add_argument("--in-gear-rpm", type=float, default=None, metavar="RPM",
+                   help="instead of --speed: start at the vehicle speed at which --gear "
+                        "turns the engine at RPM, clutch closed (amt-hil shift --start-rpm)")
+    p.add_argument("--throttle", type=float, default=0.0, metavar="PCT",
+                   help="initial air-path state (throttle), %% [0]")
     p.add_argument("--summary-json", default=None, help="also write the summary as JSON here")
     p.set_defaults(func=run)
 
 
-def _operating_point(args: argparse.Namespace) -> OperatingPoint:
+def _operating_point(args: argparse.Namespace, params) -> OperatingPoint:
+    if not 0.0 <= args.throttle <= 100.0:
+        raise UsageError("--throttle", f"value {args.throttle:g} out of range [0, 100]")
+    throttle = args.throttle * PERCENT
+    if args.in_gear_rpm is not None:
+        if args.speed or args.engine_speed is not None or args.gear < 1:
+            raise UsageError("--in-gear-rpm", "needs a gear >= 1 and neither --speed nor "
+                             "--engine-speed")
+        v = vehicle_speed_in_gear(params, args.gear, args.in_gear_rpm * RPM)
+        return OperatingPoint(gear=args.gear, vehicle_speed=v, throttle=throttle)
     v = args.speed * KMH
     w = None if args.engine_speed is None else args.engine_speed * RPM
     closed = args.gear > 0 and v > 0.5
     return OperatingPoint(gear=args.gear, vehicle_speed=v, engine_speed=w,
-                          clutch_closed=closed if w is None else False)
+                          clutch_closed=closed if w is None else False, throttle=throttle)
 
 
 def run(args: argparse.Namespace) -> int:
     from hil.recorder import Recorder
 
+    if args.sync and args.lockstep:
+        raise UsageError("--sync", "is a lockstep of its own (stepped by the test master); "
+                         "not with --lockstep")
     contract = load_contract(args.dbc, args.mapping, args.e2e)
-    plant = Plant(load_params(args.params))
-    plant.initialize(_operating_point(args))
-    bus = open_bus(**bus_config_from_args(args))
+    if args.sync and contract.sync is None:
+        raise ConfigError(contract.source, ["--sync needs a [sync] section (the step frame "
+                                            "and the plant's answer)"])
+    params = load_params(args.params)
+    plant = Plant(params)
+    plant.initialize(_operating_point(args, params))
+    bus = server_bus = open_bus(**bus_config_from_args(args))
+    port = None
+    if args.sync:
+        port = SyncPort(bus, contract.sync, contract.tx_ids)
+        server_bus = port.gate
     recorder = None
     if args.log:
         recorder = Recorder(args.log, max_bytes=args.log_max_bytes,
                             retention=args.log_retention, channel=args.channel or "can0")
-    clock = VirtualClock(plant.tick) if args.lockstep else RealTimeClock(plant.tick)
-    if not args.lockstep:
+    if port is not None:
+        clock, mode = SteppedClock(port, plant.tick), "synchronised lockstep"
+    elif args.lockstep:
+        clock, mode = VirtualClock(plant.tick), "lockstep"
+    else:
+        clock, mode = RealTimeClock(plant.tick), "real time"
         try_realtime_priority(args.realtime_priority, set(args.cpu) if args.cpu else None)
     trace = PlantTrace() if args.trace else None
-    server = PlantServer(plant, bus, contract, clock, recorder,
+    server = PlantServer(plant, server_bus, contract, clock, recorder,
                          ServerConfig(max_overruns=args.max_overruns), trace)
+
+    def stop(*_):
+        server.stop()
+        if port is not None:
+            clock.stop()                # also ends the wait for the next step
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: server.stop())
-    print(f"serving on {bus.channel_info} ({'lockstep' if args.lockstep else 'real time'}),"
+        signal.signal(sig, stop)
+    print(f"serving on {bus.channel_info} ({mode}),"
           f" {len(contract.rx)} messages in, {len(contract.tx)} out; Ctrl-C to stop",
           file=sys.stderr, flush=True)
     failure = None
     try:
         server.run(args.duration)
+        if port is not None:
+            clock.finish()              # the last tick's answer
     except HilError as err:         # the server gave up: the log and summary still count
         failure = err
     finally:
@@ -102,6 +149,8 @@ def run(args: argparse.Namespace) -> int:
             trace.save(args.trace)
         bus.shutdown()
     summary = server.summary()
+    if port is not None:
+        summary["sync"] = port.counts()
     print(json.dumps(summary, indent=2))
     if args.summary_json:
         with open(args.summary_json, "w", encoding="utf-8") as fh:

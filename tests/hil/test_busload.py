@@ -103,7 +103,8 @@ def test_default_dbc_load_at_500k_5m_is_below_50_percent(db):
                                                      "DBC attribute BaudrateCANFD")
     assert rep.total_percent == pytest.approx(39.2778, abs=1e-9)
     assert rep.total_percent < 50.0
-    assert rep.excluded == ()
+    assert [m.name for m in rep.excluded] == [      # event frames of serve --sync
+        "TESTER_Step", "PLANT_StepDone", "ECU_StepDone", "TCU_StepDone", "DRIVER_StepDone"]
     times = {m.name: m.frame_time_us for m in rep.messages}
     assert times["TCU_Valves"] == pytest.approx(121.8, abs=1e-9)
     assert times["ECU_Control"] == pytest.approx(96.8, abs=1e-9)
@@ -125,7 +126,8 @@ def test_default_dbc_load_at_500k_2m_is_above_50_percent(db):
 def test_load_shares_add_up_to_the_total(db):
     for data in (None, 2_000_000):
         rep = bus_load(db, data_bps=data)
-        assert sum(m.load_percent for m in rep.messages) == pytest.approx(
+        assert sum(m.load_percent for m in rep.messages if m.load_percent is not None) == \
+            pytest.approx(
             rep.total_percent, abs=1e-12)
 
 
@@ -169,15 +171,19 @@ def test_dbc_info_prints_the_table_and_the_total(capsys):
     row = next(line for line in out if line.startswith("0x100"))
     assert row.split() == ["0x100", "TCU_Valves", "TCU", "24", "(12)", "FD+BRS", "1", "14",
                            "yes", "121.8", "12.18"]
-    assert out[-1] == ("total bus load: 39.28 % (9 periodic messages, worst-case bit "
+    assert out[-3] == ("total bus load: 39.28 % (9 periodic messages, worst-case bit "
                        "stuffing); <= 50 %: yes")
+    # a stepped tick: 392.8 us periodic + 4 x (88.8 us step + 104.8 us 16-byte answer)
+    assert out[-1] == ("synchronised lockstep (serve --sync, 4 nodes stepped): per simulated "
+                       "tick 393 us of periodic frames + 774 us of steps and answers = "
+                       "1167 us of bus time: at most 0.86x real time on this bus")
     assert out[1] == ("bit rates: 500 kbit/s nominal (DBC attribute Baudrate), 5 Mbit/s data "
                       "(DBC attribute BaudrateCANFD)")
 
 
 def test_dbc_info_at_2_mbit_says_no(capsys):
     assert main(["dbc-info", "--data-bitrate", "2000000"]) == 0
-    assert capsys.readouterr().out.splitlines()[-1] == (
+    assert capsys.readouterr().out.splitlines()[-3] == (
         "total bus load: 63.45 % (9 periodic messages, worst-case bit stuffing); "
         "<= 50 %: NO")
 

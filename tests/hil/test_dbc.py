@@ -23,10 +23,14 @@ CYCLE_MS = {
     "PLANT_Hydraulics": 10, "PLANT_Driveline": 10,
     "PLANT_Status": 100,
 }
+# synchronised lockstep (serve --sync): event frames, no cycle time, no E2E
+SYNC = {"TESTER_Step": "TESTER", "PLANT_StepDone": "PLANT", "ECU_StepDone": "ECU",
+        "TCU_StepDone": "TCU", "DRIVER_StepDone": "DRIVER"}
 SENDER = {
     "TCU_Valves": "TCU", "ECU_Control": "ECU", "PLANT_Fast": "PLANT",
     "TCU_TorqueRequest": "TCU", "ECU_TorqueEstimate": "ECU", "DRIVER_Inputs": "DRIVER",
     "PLANT_Hydraulics": "PLANT", "PLANT_Driveline": "PLANT", "PLANT_Status": "PLANT",
+    **SYNC,
 }
 
 
@@ -51,8 +55,8 @@ def test_default_paths_point_at_the_repository_dbc_folder():
 
 
 def test_loads_with_cantools_strict(db):
-    assert len(db.messages) == 9
-    assert sorted(m.name for m in db.messages) == sorted(CYCLE_MS)
+    assert len(db.messages) == 14
+    assert sorted(m.name for m in db.messages) == sorted([*CYCLE_MS, *SYNC])
 
 
 def test_loads_with_canmatrix_without_warnings(caplog):
@@ -61,10 +65,10 @@ def test_loads_with_canmatrix_without_warnings(caplog):
     loud = [f"{r.name} {r.levelname}: {r.getMessage()}" for r in caplog.records
             if r.levelno >= logging.WARNING]
     assert loud == []
-    assert len(cm.frames) == 9
-    assert sorted(f.name for f in cm.frames) == sorted(CYCLE_MS)
+    assert len(cm.frames) == 14
+    assert sorted(f.name for f in cm.frames) == sorted([*CYCLE_MS, *SYNC])
     assert all(f.is_fd for f in cm.frames)
-    assert {f.name: f.cycle_time for f in cm.frames} == CYCLE_MS
+    assert {f.name: f.cycle_time for f in cm.frames} == {**CYCLE_MS, **dict.fromkeys(SYNC, 0)}
 
 
 def test_network_attributes_declare_can_fd_500k_5m(db):
@@ -74,7 +78,7 @@ def test_network_attributes_declare_can_fd_500k_5m(db):
 
 
 def test_nodes(db):
-    assert [n.name for n in db.nodes] == ["PLANT", "ECU", "TCU", "DRIVER"]
+    assert [n.name for n in db.nodes] == ["PLANT", "ECU", "TCU", "DRIVER", "TESTER"]
 
 
 def test_every_message_is_fd_with_brs_and_a_contract_cycle_time(db):
@@ -83,8 +87,11 @@ def test_every_message_is_fd_with_brs_and_a_contract_cycle_time(db):
         assert not m.is_extended_frame, m.name
         assert m.dbc.attributes["VFrameFormat"].value == 14, m.name     # StandardCAN_FD
         assert message_brs(db, m), m.name
+        if m.name in SYNC:          # event frames: one per step of a synchronised run
+            assert "GenMsgCycleTime" not in m.dbc.attributes, m.name
+            continue
         assert m.dbc.attributes["GenMsgCycleTime"].value in {1, 10, 100}, m.name
-    assert {m.name: m.cycle_time for m in db.messages} == CYCLE_MS
+    assert {m.name: m.cycle_time for m in db.messages if m.name not in SYNC} == CYCLE_MS
 
 
 def test_senders(db):
@@ -94,9 +101,10 @@ def test_senders(db):
 
 
 def test_every_control_message_has_an_e2e_profile2_entry(db, e2e):
-    """TCU, ECU and DRIVER frames are protected (the contract); plant frames are not,
-    and keep bytes 0-1 free of signals."""
-    control = {m.name for m in db.messages if not m.name.startswith("PLANT_")}
+    """TCU, ECU and DRIVER frames are protected (the contract); plant frames and the
+    synchronised-lockstep frames are not, and keep bytes 0-1 free of signals."""
+    control = {m.name for m in db.messages
+               if not m.name.startswith("PLANT_") and m.name not in SYNC}
     assert set(e2e) == control
     for m in db.messages:
         if m.name not in control:
@@ -145,6 +153,23 @@ def test_value_tables(db):
         0: "Neutral", **{g: f"Gear{g}" for g in range(1, 8)}}
     assert table("TCU_TorqueRequest", "InterventionType") == {
         0: "None", 1: "TorqueLimit", 2: "SpeedTarget"}
+    assert table("TESTER_Step", "Node") == {1: "PLANT", 2: "ECU", 3: "TCU", 4: "DRIVER"}
+    assert table("TESTER_Step", "Command") == {0: "Step", 1: "Query", 2: "End"}
+    for node in ("PLANT", "ECU", "TCU", "DRIVER"):
+        assert table(f"{node}_StepDone", "Reply") == {0: "Stepped", 1: "Ready", 2: "Ended"}
+
+
+def test_every_node_answers_steps_with_the_same_layout(db):
+    """One <NODE>_StepDone per node the step frame can address, all laid out alike, so
+    a master decodes every answer the same way (hil/sync_step.py)."""
+    step = db.get_message_by_name("TESTER_Step")
+    nodes = [str(v) for v in step.get_signal_by_name("Node").choices.values()]
+    layouts = {n: [(s.name, s.start, s.length, s.is_signed)
+                   for s in db.get_message_by_name(f"{n}_StepDone").signals] for n in nodes}
+    assert len({tuple(v) for v in layouts.values()}) == 1, layouts
+    assert [s[0] for s in layouts["PLANT"]] == ["StepCounter", "Reply", "RxFrames",
+                                                "TxFrames", "StepsMissed", "StepsRepeated"]
+    assert step.get_signal_by_name("StepCounter").length == 32
 
 
 def test_every_unit_converts_with_plant_units(db):
