@@ -9,7 +9,9 @@ inherit the matching built-in, ``raise ... from err``)::
      +-- TraceError             (also ValueError) a shift trace the KPIs cannot judge
      |                          (wrong shape, sampling, missing signals)
      +-- WallClockRunError      (also RuntimeError) a node process of a wall-clock run
-                                failed or did not come up
+     |                          failed or did not come up
+     +-- SyncRunError           (also RuntimeError) a node process of a synchronised
+                                lockstep run (shift --sync) failed or did not come up
 
 Errors of the bus side (opening a bus, the contract) stay :mod:`hil.errors`.
 """
@@ -31,3 +33,7 @@ class TraceError(ControllerError, ValueError):
 
 class WallClockRunError(ControllerError, RuntimeError):
     """A node process of a wall-clock run failed or did not come up."""
+
+
+class SyncRunError(ControllerError, RuntimeError):
+    """A node process of a synchronised lockstep run failed or did not come up."""

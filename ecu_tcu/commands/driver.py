@@ -6,7 +6,8 @@ and ``upshifts = [t1, t2, ...]`` / ``downshifts = [...]`` paddle pulls in s.
 
 Without a scenario, ``--paddle up|down`` is the driver of ``amt-hil shift``
 (:mod:`ecu_tcu.driver`): ``--pedal`` held, one paddle pull when the plant's engine
-speed (from its frames) reaches ``--shift-rpm``, timed from the plant's first frame.
+speed (from its frames) reaches ``--shift-rpm``, timed from the plant's first frame
+(with ``--sync``: from step 0, the simulated time of the plant).
 """
 
 from __future__ import annotations
@@ -84,9 +85,10 @@ def run(args: argparse.Namespace) -> int:
                          "not both")
     if args.scenario is not None:
         inputs = load_driver_scenario(args.scenario)
-        node, n = run_node(args, lambda bus, codec, e2e: DriverNode(bus, codec, e2e, inputs))
+        node, n = run_node(args, lambda bus, codec, e2e: DriverNode(bus, codec, e2e, inputs),
+                           "DRIVER")
     else:
-        node, n = run_node(args, _paddle_node(args))
+        node, n = run_node(args, _paddle_node(args), "DRIVER")
     print(f"driver: {n} ticks")
     return 0
 
@@ -100,6 +102,8 @@ def _paddle_node(args: argparse.Namespace):
 
     def make(bus, codec, e2e):
         def inputs(now: float) -> dict[str, float]:
+            if args.sync:                   # simulated time from the plant's start, and
+                return paddle.inputs(now, node.get("PLANT_Fast", "EngineSpeed"))  # its frame
             if "PLANT_Fast" not in node.last_rx:       # no plant yet: pedal, no paddle
                 return paddle.inputs(-1.0, 0.0)
             t0 = start.setdefault("t0", node.last_rx["PLANT_Fast"])

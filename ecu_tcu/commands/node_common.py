@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import argparse
 
-from ecu_tcu.runner import run_realtime
+from ecu_tcu.runner import run_realtime, run_stepped
 from ecu_tcu.strategies import ShiftCalibration
 from hil.bus import add_bus_options, bus_config_from_args, open_bus
 from hil.errors import UsageError
 from hil.mapping import load_contract
+from hil.sync_step import SyncPort, sync_binding
 from plant.units import PERCENT
 
 
@@ -19,6 +20,9 @@ def add_node_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument("--params", default=None, help="plant parameter file (the controllers' "
                    "calibration data) [built-in]")
+    p.add_argument("--sync", action="store_true",
+                   help="synchronised lockstep: one step per TESTER_Step addressed to this "
+                   "node, answered with its <NODE>_StepDone (README; amt-hil shift --sync)")
 
 
 def open_node_bus(args: argparse.Namespace):
@@ -28,16 +32,23 @@ def open_node_bus(args: argparse.Namespace):
     return bus, contract.codec, contract.e2e
 
 
-def run_node(args: argparse.Namespace, make_node):
+def run_node(args: argparse.Namespace, make_node, name: str):
     """Open the bus, build the node with make_node(bus, codec, e2e), run it in real
-    time until stopped; the bus is always shut down. Returns (node, ticks)."""
+    time (or, with ``--sync``, stepped as DBC node `name`) until stopped; the bus is
+    always shut down. Returns (node, ticks)."""
     bus, codec, e2e = open_node_bus(args)
     try:
-        node = make_node(bus, codec, e2e)
-        ticks = run_realtime(node.step, args.duration)
+        if not args.sync:
+            node = make_node(bus, codec, e2e)
+            return node, run_realtime(node.step, args.duration)
+        port = SyncPort(bus, sync_binding(codec, name))
+        node = make_node(port.gate, codec, e2e)
+        port.add_own((mc.frame_id, mc.is_extended) for mc in node.tx.values())
+        ticks = run_stepped(node.step, port, args.duration)
+        node.counts.update({k: v for k, v in port.counts().items() if v})
+        return node, ticks
     finally:
         bus.shutdown()
-    return node, ticks
 
 
 def calibration(args: argparse.Namespace) -> ShiftCalibration:

@@ -1,7 +1,10 @@
 """``amt-hil shift``: one upshift (or downshift) of plant + ECU + TCU + driver.
 
 By default all four nodes run in one process on python-can's virtual bus in
-lockstep (fast, deterministic). With ``--realtime`` each is its own process in
+lockstep (fast, deterministic). With ``--sync`` each is its own process on the bus
+of the bus options, stepped tick by tick by this one in the same order
+(:mod:`ecu_tcu.sync_run`): the same result, bit for bit, across processes. With
+``--realtime`` each is its own process in
 wall-clock time on the bus the bus options name (``--interface``, ``--channel``, bit
 rates, ``--bus-kwargs``, ...; :mod:`ecu_tcu.wallclock`), e.g. udp_multicast on one
 machine or socketcan on a rig. DIR receives the candump log of the whole bus
@@ -48,9 +51,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the driver pulls the paddle at this engine speed, rpm [6800]")
     p.add_argument("--params", default=None, help="plant parameter file [built-in]")
     p.add_argument("--out", default="out/shift", help="output directory [out/shift]")
-    p.add_argument("--realtime", action="store_true",
-                   help="four processes in wall-clock time on the bus of the bus options")
-    add_bus_options(p, when="with --realtime")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--realtime", action="store_true",
+                      help="four processes in wall-clock time on the bus of the bus options")
+    mode.add_argument("--sync", action="store_true",
+                      help="four processes in synchronised lockstep on the bus of the bus "
+                      "options, stepped by this one: the in-process result, bit for bit")
+    add_bus_options(p, when="with --realtime or --sync")
     p.set_defaults(func=run)
 
 
@@ -66,11 +73,13 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     cal = calibration(args)
     given = bus_options_given(args)
-    if not args.realtime and given:
-        raise UsageError(given[0], "a bus is only used with --realtime (without it the "
-                         "nodes run in lockstep in-process)")
+    if not (args.realtime or args.sync) and given:
+        raise UsageError(given[0], "a bus is only used with --realtime or --sync (without "
+                         "them the nodes run in lockstep in-process)")
     if args.realtime:
         res = _run_realtime(args, out, cal)
+    elif args.sync:
+        res = _run_sync(args, out)
     else:
         res = run_shift(args.gear_from, args.gear_to, args.strategy, args.pedal * PERCENT,
                         params, cal, start_rpm=args.start_rpm, shift_rpm=args.shift_rpm,
@@ -85,6 +94,11 @@ def run(args: argparse.Namespace) -> int:
               f"{srv.get('overruns', 0)} overruns, worst lateness "
               f"{srv.get('worst_lateness_ms', float('nan')):.2f} ms, "
               f"{srv.get('counts', {}).get('rx_frames', 0)} frames in")
+    elif args.sync:
+        m = res.server_summary.get("sync_master", {})
+        print(f"synchronised lockstep, 4 processes: {sim:.2f} s simulated in "
+              f"{res.wall_time:.2f} s wall time ({sim / res.wall_time:.2f}x real time), "
+              f"{m.get('steps_resent', 0)} steps resent, no frame lost")
     else:
         print(f"lockstep: {sim:.2f} s simulated in {res.wall_time:.2f} s wall time "
               f"({sim / res.wall_time:.1f}x real time)")
@@ -107,6 +121,21 @@ def _run_realtime(args: argparse.Namespace, out: Path, cal: ShiftCalibration) ->
     return run_shift_realtime(args.gear_from, args.gear_to, out, bus_args, cfg, args.strategy,
                               args.pedal * PERCENT, opening, args.start_rpm, args.shift_rpm,
                               params_path=args.params)
+
+
+def _run_sync(args: argparse.Namespace, out: Path) -> SystemResult:
+    from ecu_tcu.sync_run import run_shift_sync
+
+    cfg = bus_config_from_args(args)
+    if cfg.get("interface") == "virtual":
+        raise UsageError("--interface", "virtual is in-process only; "
+                         "--sync needs a bus between processes (udp_multicast, "
+                         "socketcan, ...)")
+    if args.clutch_opening is not None:
+        calibration(args)                     # range check before any process starts
+    return run_shift_sync(args.gear_from, args.gear_to, out, bus_argv(args), cfg,
+                          args.strategy, args.pedal, args.clutch_opening, args.start_rpm,
+                          args.shift_rpm, params_path=args.params)
 
 
 def write_outputs(out: Path, res: SystemResult, kpis: dict) -> None:

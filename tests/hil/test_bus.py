@@ -70,8 +70,8 @@ def test_virtual_bus_queue_is_bounded():
 def test_shift_without_realtime_refuses_bus_options(option, capsys, tmp_path):
     assert cli.main(["shift", *option, "--out", str(tmp_path)]) == 2
     assert capsys.readouterr().err == (f"amt-hil shift: error: command line: {option[0]}: a bus "
-                                       "is only used with --realtime (without it the nodes run "
-                                       "in lockstep in-process)\n")
+                                       "is only used with --realtime or --sync (without them "
+                                       "the nodes run in lockstep in-process)\n")
 
 
 def test_a_python_can_configuration_file(tmp_path):
