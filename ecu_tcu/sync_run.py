@@ -19,6 +19,7 @@ TCU's history file, as for ``--realtime`` (:mod:`ecu_tcu.wallclock`).
 from __future__ import annotations
 
 import json
+import subprocess
 import time
 from pathlib import Path
 
@@ -60,7 +61,7 @@ def run_shift_sync(gear_from: int, gear_to: int, out: Path, bus_args: list[str],
         tcu_args += ["--clutch-opening", repr(clutch_opening)]
     codec = load_contract().codec
     bus = open_bus(**bus_config)              # a bad bus configuration stops us here
-    procs: dict[str, object] = {}
+    procs: dict[str, subprocess.Popen] = {}
     start = time.perf_counter()
     try:
         procs["PLANT"] = _start(["serve", *common, "--gear", str(gear_from), "--in-gear-rpm",
@@ -90,7 +91,7 @@ def run_shift_sync(gear_from: int, gear_to: int, out: Path, bus_args: list[str],
         for name, p in procs.items():
             try:
                 p.wait(timeout=EXIT_TIMEOUT)
-            except Exception as err:          # noqa: BLE001 (TimeoutExpired, reported)
+            except subprocess.TimeoutExpired as err:
                 raise SyncRunError(f"{name} node did not exit after End: {err}") from err
             if p.returncode != 0:
                 raise SyncRunError(f"{name} node failed ({p.returncode}): {_tail(p)}")

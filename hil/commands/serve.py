@@ -27,8 +27,8 @@ from hil.mapping import load_contract
 from hil.plant_trace import PlantTrace
 from hil.server import PlantServer, ServerConfig
 from hil.sync_step import SteppedClock, SyncPort
-from plant.params import load_params
 from plant.model import vehicle_speed_in_gear
+from plant.params import load_params
 from plant.plant import OperatingPoint, Plant
 from plant.units import KMH, PERCENT, RPM
 

@@ -243,3 +243,21 @@ def test_a_mapping_without_or_with_a_bad_sync_section(contract):
         "sync.done: message 'GEARBOX_StepDone' is not in the DBC",
         "sync.node: 'GEARBOX' is not in the value table of TESTER_Step.Node "
         "(PLANT, ECU, TCU, DRIVER)"]
+
+
+def test_serve_sync_refuses_lockstep_and_a_mapping_without_sync(tmp_path, capsys):
+    from hil.cli import main
+    from hil.mapping import DEFAULT_MAPPING
+
+    assert main(["serve", "--sync", "--lockstep", "--interface", "virtual"]) == 2
+    assert capsys.readouterr().err == (
+        "amt-hil serve: error: command line: --sync: is a lockstep of its own (stepped by "
+        "the test master); not with --lockstep\n")
+    text = DEFAULT_MAPPING.read_text()
+    start = text.index("\n[sync]\n")
+    mapping = tmp_path / "nosync.toml"
+    mapping.write_text(text[:start] + text[text.index("\n[failsafe]", start):])
+    assert main(["serve", "--sync", "--mapping", str(mapping), "--interface", "virtual"]) == 2
+    assert capsys.readouterr().err == (
+        f"amt-hil serve: error: {mapping}: 1 problem(s):\n  --sync needs a [sync] section "
+        "(the step frame and the plant's answer)\n")
