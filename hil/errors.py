@@ -12,7 +12,9 @@ inherit the matching built-in, ``raise ... from err``)::
      +-- ServerAbort            (also RuntimeError) the real-time loop gave up
      |                          (more overruns than --max-overruns)
      +-- HostStateError         (also RuntimeError) a hil.host.PlantHost call out of
-                                order (tick while its thread runs, start after stop)
+     |                          order (tick while its thread runs, start after stop)
+     +-- SyncError              (also RuntimeError) synchronised lockstep: a node
+                                stopped answering or a data frame was lost
 
 Parameter-file problems stay :class:`plant.errors.ParameterError`. The command line
 turns errors into exit codes by the built-in they inherit (:func:`hil.cli.exit_code`):
@@ -60,3 +62,8 @@ class ServerAbort(HilError, RuntimeError):
 
 class HostStateError(HilError, RuntimeError):
     """A :class:`hil.host.PlantHost` method called in the wrong state."""
+
+
+class SyncError(HilError, RuntimeError):
+    """Synchronised lockstep (:mod:`hil.sync_step`): a node did not answer its step,
+    or its received-frame count shows a lost data frame; the run stops."""
