@@ -17,7 +17,7 @@ from plant.units import UNITS
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "contract.md"
-HEADING = re.compile(r"^### (\w+): 0x([0-9A-F]+), (\d+) bytes, every (\d+) ms, "
+HEADING = re.compile(r"^### (\w+): 0x([0-9A-F]+), (\d+) bytes, (?:every (\d+) ms|on event), "
                      r"([\w, ]+) -> ([\w, ]+)$")
 
 
@@ -64,7 +64,7 @@ def test_every_message_has_a_section_with_id_length_cycle_and_nodes(sections, co
         msg = mc.message
         assert int(head.group(2), 16) == msg.frame_id, name
         assert int(head.group(3)) == msg.length, name
-        assert int(head.group(4)) == msg.cycle_time, name
+        assert (int(head.group(4)) if head.group(4) else None) == msg.cycle_time, name
         assert head.group(5).split(", ") == msg.senders, name
         receivers = sorted({r for s in msg.signals for r in s.receivers})
         assert head.group(6).split(", ") == receivers, name
@@ -115,7 +115,7 @@ def test_overview_table_matches_the_dbc_and_the_sidecar(doc, contract):
         c = rows[name]
         msg = mc.message
         assert int(c[1], 16) == msg.frame_id and int(c[2]) == msg.length, name
-        assert c[3] == f"{msg.cycle_time} ms", name
+        assert c[3] == (f"{msg.cycle_time} ms" if msg.cycle_time else "event"), name
         assert c[5] == ("profile 2" if name in contract.e2e else "none"), name
 
 
