@@ -95,6 +95,27 @@ close() may run in the middle of :meth:`log` or :meth:`maybe_flush`:
 A handler that only sets a flag, with close() called by the loop between ticks, has
 none of these windows. :meth:`log` after :meth:`close` raises ``ValueError``, like a
 closed file.
+
+Channels and directions
+-----------------------
+:meth:`log` writes a frame as it is: its own ``channel`` (when set) and ``is_rx``.
+:meth:`record` is for a recorder of one bus, as the server's: every frame on the
+recorder's channel, with the direction the caller knows (received or sent),
+whatever the frame says. Over udp_multicast a frame's channel string (and any
+field) arrives verbatim from the sender: a newline in it would forge a candump line,
+a space stops :class:`can.LogReader`. :meth:`log` therefore writes a string channel
+only if it is a plain name (:func:`safe_channel`: letters, digits, ``_ . - :``, at
+most 64 characters), else the recorder's channel. Neither method changes the frame.
+
+When the file cannot be written
+-------------------------------
+A write, flush or close that fails with ``OSError`` (disk full: ``ENOSPC``; file
+size limit: ``EFBIG``, with SIGXFSZ ignored; an I/O error) or a log file removed
+while recording (checked at each flush: its link count is 0) stops the recording:
+one ``ERROR`` line names the file and the cause, :attr:`Recorder.error` keeps it,
+the file is closed as far as it can be, and from then on :meth:`log`/:meth:`record`
+only count the frames in :attr:`Recorder.frames_lost`. Nothing is raised: the
+caller (the plant) runs on, and reports :attr:`Recorder.failed`.
 """
 
 from __future__ import annotations
@@ -102,6 +123,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import re
 from collections import deque
 from pathlib import Path
 from types import TracebackType
@@ -116,6 +138,16 @@ log = logging.getLogger(__name__)
 
 #: Log file suffixes the recorder writes, and whether their writer is text.
 SUFFIXES: dict[str, bool] = {".asc": True, ".blf": False, ".log": True}
+
+_SAFE_CHANNEL = re.compile(r"[A-Za-z0-9_.:-]{1,64}")
+
+
+def safe_channel(channel: object) -> bool:
+    """True for a channel a log line can carry as it is: an int, or a plain name
+    (letters, digits, ``_ . - :``, 1-64 characters: no space, no line break)."""
+    if type(channel) is int:
+        return True
+    return isinstance(channel, str) and _SAFE_CHANNEL.fullmatch(channel) is not None
 
 
 class Recorder:
@@ -155,6 +187,9 @@ class Recorder:
                             f"got {flush_interval!r}")
         if not isinstance(channel, str) or not channel or any(c.isspace() for c in channel):
             problems.append(f"channel must be a non-empty name without spaces, got {channel!r}")
+        elif not safe_channel(channel):
+            problems.append("channel must be letters, digits, '_', '.', '-' or ':' "
+                            f"(at most 64), got {channel!r}")
         if problems:
             raise ConfigError(str(path), problems)
 
@@ -165,6 +200,12 @@ class Recorder:
         self.channel = channel
         #: Frames accepted by :meth:`log` (all files, rotated ones included).
         self.frames_written = 0
+        #: Frames not recorded because the recording stopped (see :attr:`error`).
+        self.frames_lost = 0
+        #: Why the recording stopped (file and cause), or None while it runs.
+        self.error: str | None = None
+        #: String channels of frames replaced by the recorder's channel (not plain names).
+        self.channels_replaced = 0
         #: Rotated files of this recorder still on disk, oldest first.
         self.rotated_files: deque[Path] = deque()
 
@@ -192,9 +233,66 @@ class Recorder:
     # --- per tick ------------------------------------------------------------------
 
     def log(self, msg: can.Message) -> None:
-        """Write one frame (``msg.timestamp`` set by the caller, seconds)."""
-        self._write(msg)
+        """Write one frame (``msg.timestamp`` set by the caller, seconds) with its own
+        channel (a string that is not a plain name: the recorder's) and direction."""
+        channel = msg.channel
+        if channel is None or safe_channel(channel):
+            self._guarded_write(msg)
+            return
+        self.channels_replaced += 1
+        msg.channel = None
+        try:
+            self._guarded_write(msg)
+        finally:
+            msg.channel = channel
+
+    def record(self, msg: can.Message, is_rx: bool) -> None:
+        """Write one frame of this recorder's bus: on the recorder's channel, received
+        (``is_rx``) or sent, whatever ``msg.channel``/``msg.is_rx`` say; ``msg`` is
+        left as it was."""
+        channel, direction = msg.channel, msg.is_rx
+        msg.channel, msg.is_rx = None, is_rx
+        try:
+            self._guarded_write(msg)
+        finally:
+            msg.channel, msg.is_rx = channel, direction
+
+    def _guarded_write(self, msg: can.Message) -> None:
+        if self.error is not None:
+            self.frames_lost += 1
+            return
+        try:
+            self._write(msg)
+        except OSError as err:
+            self.frames_lost += 1
+            self._fail(f"cannot write: {err}")
+            return
         self.frames_written += 1
+
+    @property
+    def failed(self) -> bool:
+        """True once the recording has stopped because the file could not be written."""
+        return self.error is not None
+
+    def _fail(self, cause: str) -> None:
+        """Stop recording: one error line, the file closed as far as it can be."""
+        if self.error is not None:
+            return
+        self.error = f"{self.path}: {cause}"
+        log.error("recording stopped after %d frames: %s (the run goes on without a log)",
+                  self.frames_written, self.error)
+        self._blf_undo = None
+        try:
+            self._logger.stop()
+        except (OSError, ValueError):
+            # the writer's final flush fails as the write did; python's file objects
+            # close their descriptor all the same
+            f = getattr(self._logger.writer, "file", None)
+            try:
+                if f is not None and not f.closed:
+                    f.close()
+            except (OSError, ValueError):
+                pass
 
     def maybe_flush(self, now: float) -> None:
         """Flush if ``flush_interval`` has passed since the last flush.
@@ -203,10 +301,18 @@ class Recorder:
             does not run backwards; the first call always flushes, and so does a
             call with ``now`` before the last flush).
         """
-        if 0.0 <= now - self._last_flush < self.flush_interval or self._closed:
+        if 0.0 <= now - self._last_flush < self.flush_interval or self._closed \
+                or self.error is not None:
             return
-        self._flush()
         self._last_flush = now
+        try:
+            self._flush()
+            removed = os.fstat(self._logger.writer.file.fileno()).st_nlink == 0
+        except OSError as err:
+            self._fail(f"cannot write: {err}")
+            return
+        if removed:
+            self._fail("the log file was removed while recording")
 
     def _flush(self) -> None:
         writer = self._logger.writer
@@ -246,12 +352,18 @@ class Recorder:
             return
         self._closed = True
         self._write = self._refuse
+        if self.error is not None:
+            return                  # _fail() closed what it could
         self._undo_interrupted_flush()
         if self._logger.writer.file.closed:
             # a signal handler interrupted a rollover between closing the old file
             # and opening the new one: nothing is open
             return
-        self._logger.stop()
+        try:
+            self._logger.stop()
+        except OSError as err:
+            self._fail(f"cannot close: {err}")
+            return
         log.debug("closed %s after %d frames", self.path, self.frames_written)
 
     @property
