@@ -140,6 +140,7 @@ class E2EReceiver:
     def __init__(self, cfg: E2EConfig) -> None:
         self.cfg = cfg
         self.last_counter: int | None = None
+        self.skipped = 0        # frames received but not checked since the last good one
 
     def check(self, payload: bytes) -> E2EStatus:
         counter = payload[1] & 0x0F
@@ -149,13 +150,29 @@ class E2EReceiver:
         self.last_counter = counter
         if last is None:
             return E2EStatus.OK                        # first frame (or after a reset)
+        skipped = self.skipped
+        allowed = self.cfg.max_delta_counter
+        if skipped:
+            self.skipped = 0
+            allowed += skipped
+            if allowed >= COUNTER_MODULO - 1:
+                return E2EStatus.OK                    # any counter can follow that many
         delta = (counter - last) % COUNTER_MODULO
         if delta == 0:
             return E2EStatus.REPEATED
-        if delta > self.cfg.max_delta_counter:
+        if delta > allowed:
             return E2EStatus.WRONG_SEQUENCE
         return E2EStatus.OK
+
+    def skip(self, n: int) -> None:
+        """``n`` frames were received but deliberately not checked (the server keeps
+        only each message's newest frames of a tick): the next counter may jump by up
+        to ``n`` more than ``max_delta_counter``. (Not a lower bound: some of the
+        skipped frames may have been corrupt ones that did not advance the sender's
+        counter.)"""
+        self.skipped += n
 
     def reset(self) -> None:
         """Forget the counter history (after a timeout the sender may have restarted)."""
         self.last_counter = None
+        self.skipped = 0

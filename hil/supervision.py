@@ -2,8 +2,9 @@
 
 Frame-level screening (:class:`FrameScreen`): error and remote frames, unknown IDs,
 extended-ID copies of known standard IDs, wrong length or FD flag: counted and
-dropped. Frames with the IDs the plant sends (a udp_multicast sender hears its own)
-are dropped and counted apart, as ``own_id``.
+dropped. Frames with the IDs the plant sends from another node (an impostor, or an
+echo of the plant's own frame the server did not recognise as one) are dropped and
+counted apart, as ``own_id``; the server counts recognised echoes as ``own_echo``.
 
 Message-level supervision (:class:`MessageSupervisor`), one per received message:
 
@@ -77,6 +78,12 @@ class MessageSupervisor:
             self.e2e_invalid = False
         return self.usable
 
+    def skip(self, n: int) -> None:
+        """``n`` frames of this message were received but not checked (over the
+        server's per-tick budget): the E2E receiver widens its next counter window."""
+        if self.e2e is not None:
+            self.e2e.skip(n)
+
     def on_tick(self, now: float, counts: Counter) -> None:
         """Declare a timeout when no good frame arrived within the timeout."""
         if self.timed_out or self.last_good is None:
@@ -106,7 +113,7 @@ class FrameScreen:
             return None
         key = (msg.arbitration_id, bool(msg.is_extended_id))
         if key in self.own:
-            counts["own_id"] += 1      # our own frame echoed (udp_multicast), or an impostor
+            counts["own_id"] += 1      # another node sends the plant's ID
             return None
         b = self.rx.get(key)
         if b is None:
