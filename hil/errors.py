@@ -10,7 +10,9 @@ inherit the matching built-in, ``raise ... from err``)::
      +-- BusOpenError           (also OSError) the CAN bus could not be opened
      +-- CommandLoadError       (also ImportError) a registered command cannot be loaded
      +-- ServerAbort            (also RuntimeError) the real-time loop gave up
-                                (more overruns than --max-overruns)
+     |                          (more overruns than --max-overruns)
+     +-- RecordingError         (also RuntimeError) the log could not be written to
+                                the end (disk full, file removed); the run went on
 
 Parameter-file problems stay :class:`plant.errors.ParameterError`. The command line
 turns errors into exit codes by the built-in they inherit (:func:`hil.cli.exit_code`):
@@ -54,3 +56,8 @@ class CommandLoadError(HilError, ImportError):
 
 class ServerAbort(HilError, RuntimeError):
     """The server stopped itself, e.g. because real time could not be kept."""
+
+
+class RecordingError(HilError, RuntimeError):
+    """The log stopped recording during the run (disk full, file removed): the run
+    itself went on, but its log is incomplete."""

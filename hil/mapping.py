@@ -30,9 +30,11 @@ from plant.units import UNITS
 DEFAULT_MAPPING = Path(__file__).with_name("data") / "default_mapping.toml"
 
 # server fields the status frame can carry, with their SI units
-SERVER_FIELDS = {"sim_time": "s", "overruns": "1", "worst_lateness": "s"}
+SERVER_FIELDS = {"sim_time": "s", "overruns": "1", "worst_lateness": "s", "log_failed": "1"}
 SERVER_COUNTERS = ("e2e_errors", "timeouts", "bad_length", "unknown_id", "other_rejected",
-                   "clamped", "tx_dropped", "rx_overflow")
+                   "clamped", "tx_dropped", "rx_overflow", "bus_errors", "rx_errors",
+                   "tx_errors", "bus_reopens", "rx_dropped", "rx_superseded",
+                   "rx_over_budget", "own_id", "own_echo")
 SERVER_FLAGS = ("rx_timeout", "e2e_invalid")
 
 

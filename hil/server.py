@@ -2,8 +2,10 @@
 
 One tick (DESIGN.md, "Data flow of one 1 ms tick")::
 
-    bus.recv (bounded drain) -> screen (ids, length, flags) -> E2E + supervision
-    -> decode, clamp to the DBC range, units to SI -> plant inputs
+    bus.recv (bounded drain: every pending frame up to rx_per_tick) -> screen (ids,
+    length, flags, echoes of our own frames) -> per message the newest frames ->
+    E2E + supervision of each, in order -> the newest valid one: decode, clamp to
+    the DBC range, units to SI -> plant inputs
     -> plant.step(1 tick) -> frames due by their cycle time: encode, counter + CRC
     -> bus.send(timeout=0)
     then, off the latency-critical path: the tick's received and sent frames -> recorder
@@ -12,6 +14,40 @@ The same :meth:`PlantServer.tick` runs under the wall clock (HIL) and the virtua
 clock (lockstep: tests, faster-than-real-time runs); nothing else differs, so the
 lockstep tests speak for the HIL loop. Given the same received frames, lockstep
 runs produce bit-identical plant frames.
+
+Freshness (the drain)
+---------------------
+A tick reads what is pending, up to ``rx_per_tick`` frames (after a stall: the
+backlog), and keeps for each input message its newest ``checks_per_message`` frames.
+After the drain each message's kept frames go through E2E and supervision in bus
+order, and only the newest one that passed is decoded and applied: a stale value is
+never applied, and a flood on one ID cannot starve another (every ID has its own
+slots). Dropped frames are counted per message: *superseded* (passed its checks, a
+newer one was applied) and *over budget* (older than the kept ones, never checked).
+
+Why the E2E check still sees every kept frame in order: profile 2 checks that the
+counter advances by 1..max_delta_counter from the last frame it accepted. Checking
+only the applied frame would look like a counter jump (frames lost) whenever two or
+more were superseded; checking every frame in order keeps the receiver's state what
+it would be had each been applied, and the result is the same as applying each valid
+frame in turn (the last one wins). Frames over budget are never checked; the E2E
+receiver is told how many it missed (:meth:`hil.e2e.E2EReceiver.skip`), which widens
+the counter jump it accepts next by that many. In a lockstep shift every message has
+one frame per tick, so none of this changes what the plant receives.
+
+Bus errors and the log
+----------------------
+Errors of recv/send (``can.CanError``, ``OSError``) go to :class:`hil.buslink.BusLink`:
+counted by kind, logged rate-limited, the bus reopened if it is gone; the plant keeps
+stepping (its inputs time out). A failing log (disk full, file removed) stops
+recording (:attr:`hil.recorder.Recorder.error`); the plant runs on.
+
+Every frame read from the bus (dropped, rejected and other nodes' frames with the
+plant's own IDs included) and every frame sent goes to the recorder, received or
+sent, on the recorder's channel. Not logged: echoes of the plant's own frames
+(udp_multicast and ``receive_own_messages`` buses hear their own sends; an own-ID
+frame identical to one sent in the last ``ECHO_WINDOW`` sends is an echo, already in
+the log as sent) and frames whose send failed (they were never on the bus).
 """
 
 from __future__ import annotations
@@ -26,6 +62,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from hil.buslink import BUS_ERRORS, BusLink
 from hil.clock import RealTimeClock, VirtualClock, freeze_gc
 from hil.e2e import E2ESender
 from hil.errors import ServerAbort
@@ -37,15 +74,66 @@ from plant.plant import Plant
 log = logging.getLogger(__name__)
 
 STATS_TICKS = 1 << 17          # ring of per-tick compute times and lateness (131 s)
+ECHO_WINDOW = 256              # own sends remembered to recognise their echoes
 
 
 @dataclass
 class ServerConfig:
     max_overruns: int | None = None     # abort after more late ticks than this
     max_catchup: int = 5                # ticks run back-to-back to catch up, then skip
-    rx_per_tick: int = 64               # frames processed per tick
-    rx_discard_limit: int = 1024        # further pending frames dropped per tick (counted)
+    rx_per_tick: int = 4096             # frames read per tick at most (bounded drain)
+    checks_per_message: int = 16        # newest frames per message checked per tick
+    rx_errors_per_tick: int = 64        # receive errors in a row that end a tick's drain
     timeout_factor: float = TIMEOUT_FACTOR
+
+
+class _RxSlot:
+    """One input message's frames of the current tick: the newest ``size`` payloads
+    (a ring), how many arrived, and what was dropped over the run."""
+
+    __slots__ = ("sup", "binding", "ring", "size", "n", "superseded", "over_budget")
+
+    def __init__(self, sup: MessageSupervisor, size: int) -> None:
+        self.sup = sup
+        self.binding = sup.binding
+        self.ring: list[bytes | None] = [None] * size
+        self.size = size
+        self.n = 0
+        self.superseded = 0
+        self.over_budget = 0
+
+
+class _Echoes:
+    """The plant's recent sends, to tell an echo of its own frame (udp_multicast hears
+    its own datagrams) from another node's frame with the plant's ID. Two generations
+    of ``window`` sends: bounded, no per-tick growth."""
+
+    def __init__(self, window: int = ECHO_WINDOW) -> None:
+        self.window = window
+        self.cur: dict[tuple[int, bool, bytes], int] = {}
+        self.prev: dict[tuple[int, bool, bytes], int] = {}
+        self.n = 0
+
+    def sent(self, key: tuple[int, bool, bytes]) -> None:
+        cur = self.cur
+        cur[key] = cur.get(key, 0) + 1
+        self.n += 1
+        if self.n >= self.window:
+            self.n = 0
+            self.prev, self.cur = cur, self.prev
+            self.cur.clear()
+
+    def take(self, key: tuple[int, bool, bytes]) -> bool:
+        """True (and forgotten) if ``key`` was sent and its echo not yet seen."""
+        for d in (self.prev, self.cur):
+            c = d.get(key)
+            if c:
+                if c == 1:
+                    del d[key]
+                else:
+                    d[key] = c - 1
+                return True
+        return False
 
 
 class _TxFrame:
@@ -64,11 +152,13 @@ class PlantServer:
 
     def __init__(self, plant: Plant, bus: can.BusABC, contract: Contract,
                  clock: RealTimeClock | VirtualClock, recorder=None,
-                 config: ServerConfig | None = None, trace=None) -> None:
+                 config: ServerConfig | None = None, trace=None,
+                 bus_factory: Callable[[], can.BusABC] | None = None) -> None:
         """recorder: a :class:`hil.recorder.Recorder` for the frames; trace: a
-        :class:`hil.plant_trace.PlantTrace` for every tick's plant outputs and inputs."""
+        :class:`hil.plant_trace.PlantTrace` for every tick's plant outputs and inputs;
+        bus_factory: builds a new bus like ``bus`` (e.g. ``hil.bus.open_bus`` with the
+        same configuration), to reopen one that is gone (:mod:`hil.buslink`)."""
         self.plant = plant
-        self.bus = bus
         self.contract = contract
         self.clock = clock
         self.recorder = recorder
@@ -76,6 +166,7 @@ class PlantServer:
         self._tick_wall = 0.0                   # time.time() at the tick's start
         self.config = config or ServerConfig()
         self.counts: Counter = Counter()
+        self.link = BusLink(bus, self.counts, bus_factory)
         self.supervisors = {k: MessageSupervisor(b, timeout_factor=self.config.timeout_factor)
                             for k, b in contract.rx.items()}
         self.screen = FrameScreen(contract.rx, contract.tx_ids, set(contract.codec.by_id))
@@ -87,7 +178,13 @@ class PlantServer:
         self.busy = np.zeros(STATS_TICKS)       # s, the whole tick, logging included
         self.lateness = np.zeros(STATS_TICKS)
         self._to_log: list[can.Message] = []    # this tick's frames, in bus order
+        self._log_rx: list[bool] = []           # ... and whether each was received
         self.flags: Counter = Counter()         # per-message "clamped" flags
+        self._slots = {k: _RxSlot(sup, self.config.checks_per_message)
+                       for k, sup in self.supervisors.items()}
+        self._touched: list[_RxSlot] = []       # slots with frames this tick
+        self._own = set(contract.tx_ids)
+        self._echoes = _Echoes()
         getters = self._server_getters()
         self.tx = [_TxFrame(b, i % b.cycle_ticks, getters) for i, b in enumerate(contract.tx)]
         for idx, v in contract.fixed.items():
@@ -101,6 +198,7 @@ class PlantServer:
             "sim_time": lambda: self.plant.time,
             "overruns": lambda: float(self.overruns),
             "worst_lateness": lambda: self.worst_lateness,
+            "log_failed": lambda: float(self.recorder is not None and self.recorder.failed),
         }
         for c in SERVER_COUNTERS:
             g[f"count.{c}"] = (lambda c=c: float(self.counts[c]))
@@ -109,6 +207,11 @@ class PlantServer:
             g[f"rx_timeout.{name}"] = (lambda s=sup: float(s.timed_out))
             g[f"e2e_invalid.{name}"] = (lambda s=sup: float(s.e2e_invalid))
         return g
+
+    @property
+    def bus(self) -> can.BusABC | None:
+        """The bus in use now (None while a lost bus waits to be reopened)."""
+        return self.link.bus
 
     # --- one tick -----------------------------------------------------------------
     def tick(self, now: float) -> None:
@@ -120,6 +223,7 @@ class PlantServer:
         """The latency-critical part of a tick: frames in, plant step, frames out."""
         if self.trace is not None:
             self._tick_wall = time.time()
+        self.link.maintain(now)
         self._receive(now)
         for sup in self.supervisors.values():
             sup.on_tick(now, self.counts)
@@ -137,35 +241,95 @@ class PlantServer:
             self._tick_wall = 0.0
         if self.recorder is None:
             return
-        for msg in self._to_log:
-            self.recorder.log(msg)
+        record = self.recorder.record
+        for msg, rx in zip(self._to_log, self._log_rx):
+            record(msg, rx)
         self._to_log.clear()
+        self._log_rx.clear()
         self.recorder.maybe_flush(time.monotonic())
 
     def _receive(self, now: float) -> None:
+        """Read what is pending (bounded), keep each message's newest frames, then
+        check them in order and apply each message's newest valid frame."""
+        bus = self.link.bus
+        if bus is None:                           # lost, waiting to be reopened
+            return
+        recv = bus.recv
         cfg = self.config
+        errors = 0
         for _ in range(cfg.rx_per_tick):
-            msg = self.bus.recv(timeout=0)
+            try:
+                msg = recv(timeout=0)
+            except BUS_ERRORS as err:             # e.g. a datagram that is not a frame
+                self.link.error("recv", err, now)
+                errors += 1
+                if errors >= cfg.rx_errors_per_tick:
+                    break
+                continue
             if msg is None:
-                return
+                self.link.failing_since = None
+                break
+            errors = 0
             self._on_frame(msg, now)
-        for _ in range(cfg.rx_discard_limit):      # a flood: drop, count, stay on time
-            if self.bus.recv(timeout=0) is None:
-                return
-            self.counts["rx_overflow"] += 1
+        else:
+            self.counts["rx_overflow"] += 1       # the drain hit its bound: more may wait
+        if self._touched:
+            self._apply_newest(now)
 
     def _on_frame(self, msg: can.Message, now: float) -> None:
+        if type(msg.arbitration_id) is not int or type(msg.dlc) is not int \
+                or type(msg.data) is not bytearray:
+            self.link.malformed(f"fields of the frame are not a frame's: {msg!r:.200}", now)
+            return
+        self.link.failing_since = None
+        key = (msg.arbitration_id, bool(msg.is_extended_id))
+        if key in self._own and not (msg.is_error_frame or msg.is_remote_frame) \
+                and self._echoes.take((key[0], key[1], bytes(msg.data))):
+            self.counts["own_echo"] += 1          # our own frame heard back: logged as sent
+            return
+        if self.recorder is not None:
+            if not self.clock.realtime:
+                msg.timestamp = now               # deterministic logs in lockstep
+            self._to_log.append(msg)
+            self._log_rx.append(True)
         b = self.screen.classify(msg, self.counts)
-        if self.recorder is not None and (msg.arbitration_id, bool(msg.is_extended_id)) \
-                not in self.screen.own:
-            self._log(msg, now)
         if b is None:
             return
         self.counts["rx_frames"] += 1
-        sup = self.supervisors[(b.codec.frame_id, b.codec.is_extended)]
-        data = bytes(msg.data)
-        if not sup.on_frame(now, data, self.counts):
-            return
+        slot = self._slots[key]
+        n = slot.n
+        slot.ring[n % slot.size] = bytes(msg.data)
+        slot.n = n + 1
+        if n == 0:
+            self._touched.append(slot)
+
+    def _apply_newest(self, now: float) -> None:
+        counts = self.counts
+        for slot in self._touched:
+            n, size, ring, sup = slot.n, slot.size, slot.ring, slot.sup
+            slot.n = 0
+            first = n - size if n > size else 0
+            if first:
+                slot.over_budget += first
+                counts["rx_over_budget"] += first
+                counts["rx_dropped"] += first
+                sup.skip(first)
+            newest = None
+            passed = 0
+            for i in range(first, n):
+                data = ring[i % size]
+                if sup.on_frame(now, data, counts):
+                    newest = data
+                    passed += 1
+            if passed > 1:
+                slot.superseded += passed - 1
+                counts["rx_superseded"] += passed - 1
+                counts["rx_dropped"] += passed - 1
+            if newest is not None:
+                self._apply(slot.binding, newest)
+        self._touched.clear()
+
+    def _apply(self, b, data: bytes) -> None:
         values = b.codec.decode(data)
         lo, hi = b.codec.minimum, b.codec.maximum
         u = self.plant.u
@@ -203,23 +367,26 @@ class PlantServer:
             else:
                 data = mc.encode(vals)
             msg = mc.frame(data, self._stamp(now))
-            try:
-                self.bus.send(msg, timeout=0)
-                self.counts["tx_frames"] += 1
-            except can.CanError as err:           # ENOBUFS, full queue: never block
+            bus = self.link.bus
+            if bus is None:                        # lost, waiting to be reopened
                 self.counts["tx_dropped"] += 1
-                log.debug("send dropped %s: %s", mc.name, err)
+                continue
+            try:
+                bus.send(msg, timeout=0)
+            except BUS_ERRORS as err:              # ENOBUFS, full queue, bus-off: never block
+                self.counts["tx_dropped"] += 1
+                self.link.error("send", err, now)
+                continue
+            self.counts["tx_frames"] += 1
+            self.link.failing_since = None
+            self._echoes.sent((mc.frame_id, mc.is_extended, data))
             if self.recorder is not None:
                 self._to_log.append(msg)
+                self._log_rx.append(False)
 
     def _stamp(self, now: float) -> float:
         """Frame timestamp: wall time under the real-time clock, sim time in lockstep."""
         return time.time() if self.clock.realtime else now
-
-    def _log(self, msg: can.Message, now: float) -> None:
-        if not self.clock.realtime:
-            msg.timestamp = now                    # deterministic logs in lockstep
-        self._to_log.append(msg)
 
     # --- loop ---------------------------------------------------------------------
     def stop(self) -> None:
@@ -269,13 +436,21 @@ class PlantServer:
             "overruns": self.overruns, "skipped_ticks": self.skipped_ticks,
             "worst_lateness_ms": self.worst_lateness * 1e3,
             "counts": dict(self.counts),
-            "messages": {s.binding.codec.name: {"timed_out": s.timed_out,
-                                                "e2e_invalid": s.e2e_invalid}
-                         for s in self.supervisors.values()},
+            "messages": {s.binding.codec.name: {"timed_out": s.sup.timed_out,
+                                                "e2e_invalid": s.sup.e2e_invalid,
+                                                "superseded": s.superseded,
+                                                "over_budget": s.over_budget}
+                         for s in self._slots.values()},
+            "bus": self.link.summary(),
             "clamped_signals": dict(self.flags),
             "plant_faults": [name for bit, name in S.FAULT_NAMES.items()
                              if int(self.plant.output("fault_flags")) & bit],
         }
+        rec = self.recorder
+        if rec is not None:
+            out["log"] = {"path": str(rec.path), "channel": rec.channel,
+                          "frames_written": rec.frames_written,
+                          "frames_lost": rec.frames_lost, "error": rec.error}
         if n:
             qs = (("p50", 50), ("p99", 99), ("p99.9", 99.9), ("max", 100))
             out["tick_compute_us"] = {q: float(np.percentile(comp, p)) for q, p in qs}
