@@ -72,8 +72,9 @@ def error_kind(op: str, err: BaseException) -> str:
     """``"<op> <exception class>[ <errno name>]"``, the errno from the error or its cause."""
     code = None
     for e in (err, err.__cause__):
-        if isinstance(e, OSError) and e.errno:
-            code = errno.errorcode.get(e.errno, str(e.errno))
+        number = e.errno if isinstance(e, OSError) else getattr(e, "error_code", None)
+        if isinstance(number, int) and number:
+            code = errno.errorcode.get(number, str(number))
             break
     name = type(err).__name__
     return f"{op} {name} {code}" if code else f"{op} {name}"

@@ -279,7 +279,9 @@ class PlantServer:
     def _on_frame(self, msg: can.Message, now: float) -> None:
         if type(msg.arbitration_id) is not int or type(msg.dlc) is not int \
                 or type(msg.data) is not bytearray:
-            self.link.malformed(f"fields of the frame are not a frame's: {msg!r:.200}", now)
+            # (not repr(msg): can.Message formats arbitration_id as an int)
+            self.link.malformed(f"arbitration_id {msg.arbitration_id!r:.40}, dlc "
+                                f"{msg.dlc!r:.40}, data {type(msg.data).__name__}", now)
             return
         self.link.failing_since = None
         key = (msg.arbitration_id, bool(msg.is_extended_id))

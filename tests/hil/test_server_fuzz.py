@@ -62,7 +62,7 @@ def test_random_frames_are_survived_and_counted(batch):
             assert np.all(np.isfinite(PLANT.u)) and np.all(np.isfinite(PLANT.y))
         c = server.counts
         accounted = (c["rx_frames"] + c["bad_length"] + c["unknown_id"] + c["other_rejected"]
-                     + c["not_for_plant"] + c["own_id"])
+                     + c["not_for_plant"] + c["own_id"] + c["own_echo"])
         assert accounted == sent
     finally:
         sbus.shutdown()
