@@ -57,6 +57,8 @@ class RateLimitedLog:
         self._held: Counter = Counter()
 
     def report(self, kind: str, detail: object) -> None:
+        """Count one event of ``kind``; log it unless one was logged within the
+        interval. ``detail`` (an exception, a string) is only formatted when logged."""
         now = self.clock()
         last = self._last.get(kind)
         if last is not None and now - last < self.interval:
@@ -65,7 +67,17 @@ class RateLimitedLog:
         held = self._held.pop(kind, 0)
         self._last[kind] = now
         more = f" ({held} more since the last report)" if held else ""
-        self.logger.log(self.level, "%s: %s%s", kind, detail, more)
+        self.logger.log(self.level, "%s: %s%s", kind, _describe(detail), more)
+
+
+def _describe(detail: object, limit: int = 200) -> str:
+    """An error and its cause on one line, at most ``limit`` characters (a datagram's
+    bytes can be in the cause's text)."""
+    text = str(detail)
+    if isinstance(detail, BaseException) and detail.__cause__ is not None:
+        text = f"{text} ({detail.__cause__!r})"
+    text = text.replace("\n", "\\n")
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def error_kind(op: str, err: BaseException) -> str:
@@ -112,8 +124,7 @@ class BusLink:
         self.counts["rx_errors" if op == "recv" else "tx_errors"] += 1
         if self.failing_since is None:
             self.failing_since = now
-        self._report.report(f"bus {kind}", err if not err.__cause__ else
-                            f"{err} ({err.__cause__!r})")
+        self._report.report(f"bus {kind}", err)
 
     def malformed(self, what: str, now: float) -> None:
         """A receive returned a frame whose fields are not a frame's (udp_multicast
