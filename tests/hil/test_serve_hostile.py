@@ -9,6 +9,7 @@ import json
 import os
 import random
 import resource
+import shutil
 import signal
 import subprocess
 import sys
@@ -188,3 +189,54 @@ def test_a_full_tiny_filesystem_stops_the_log_not_the_plant(tmp_path):
     assert s["ticks"] == 1000
     assert "No space left on device" in s["log"]["error"] and s["log"]["frames_lost"] > 0
     assert "Traceback" not in proc.stderr
+
+
+def _lockstep_log(tmp_path, name, *extra):
+    log = tmp_path / name
+    proc = subprocess.run([sys.executable, "-m", "hil.cli", "serve", "--interface", "virtual",
+                           "--lockstep", "--duration", "0.2", "--log", str(log), *extra],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return log
+
+
+@pytest.mark.skipif(shutil.which("log2asc") is None, reason="can-utils not installed")
+def test_log2asc_finds_the_frames_on_the_log_channel(tmp_path):
+    log = _lockstep_log(tmp_path, "run.log", "--channel", "rig-239", "--log-channel", "vcan0")
+    asc = tmp_path / "run.asc"
+    subprocess.run(["log2asc", "-I", str(log), "-O", str(asc), "vcan0"], check=True,
+                   capture_output=True, timeout=60)
+    frames = list(can.LogReader(str(log)))
+    converted = list(can.ASCReader(str(asc)))
+    assert len(frames) > 200 and len(converted) == len(frames)
+    assert {m.channel for m in converted} == {0}
+    assert all(not m.is_rx for m in frames)          # nobody else on the bus: all sent
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+def test_asc_and_blf_channel_numbers_follow_the_log_channel(tmp_path, suffix):
+    log = _lockstep_log(tmp_path, "run" + suffix, "--channel", "239.74.1.9",
+                        "--log-channel", "can1")
+    assert {m.channel for m in can.LogReader(str(log))} == {1}
+    default = _lockstep_log(tmp_path, "default" + suffix, "--channel", "239.74.1.9")
+    assert {m.channel for m in can.LogReader(str(default))} == {0}   # can0, not 10
+
+
+@pytest.mark.parametrize("args, expected", [
+    ((None, "vcan0"), "vcan0"), ((None, "239.74.1.9"), "can0"), ((None, None), "can0"),
+    (("vcan3", "239.74.1.9"), "vcan3"), ((None, "PCAN_USBBUS1"), "PCAN_USBBUS1")])
+def test_the_default_log_channel(args, expected):
+    from types import SimpleNamespace
+
+    from hil.commands.serve import log_channel
+    assert log_channel(SimpleNamespace(log_channel=args[0], channel=args[1])) == expected
+
+
+@pytest.mark.parametrize("bad", ["two words", "a\nb", "", "x" * 65])
+def test_a_log_channel_that_is_not_a_name_is_a_usage_error(bad):
+    from types import SimpleNamespace
+
+    from hil.commands.serve import log_channel
+    from hil.errors import UsageError
+    with pytest.raises(UsageError, match="--log-channel"):
+        log_channel(SimpleNamespace(log_channel=bad, channel=None))
