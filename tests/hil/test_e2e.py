@@ -39,3 +39,36 @@ def test_memo_returns_the_same_crc_on_a_hit():
     hits = profile2_crc.cache_info().hits
     assert profile2_crc(body, 17) == first == compute_profile2_crc(b"\0" + body, 17)
     assert profile2_crc.cache_info().hits == hits + 1
+
+
+def _frame(counter: int) -> bytes:
+    return E2ESender(CFG).seal(bytes((0, counter & 0x0F)) + bytes(6))
+
+
+def test_skipped_frames_widen_the_next_counter_window_once():
+    """skip(n): n frames received but not checked; the next jump may be up to n more
+    than max_delta_counter (2), then the normal window applies again."""
+    rx = E2EReceiver(CFG)
+    assert rx.check(_frame(0)) is E2EStatus.OK
+    rx.skip(3)
+    assert rx.check(_frame(5)) is E2EStatus.OK                  # 5 <= 2 + 3
+    rx.skip(3)
+    assert rx.check(_frame(11)) is E2EStatus.WRONG_SEQUENCE     # 6 > 2 + 3
+    assert rx.check(_frame(14)) is E2EStatus.WRONG_SEQUENCE     # window back to 2
+    rx.skip(2)
+    assert rx.check(_frame(14)) is E2EStatus.REPEATED           # no skip allows a repeat
+    rx.skip(13)
+    assert rx.check(_frame(14)) is E2EStatus.OK                 # 15 or more: any counter
+    rx.skip(1)
+    rx.reset()
+    assert rx.skipped == 0 and rx.check(_frame(3)) is E2EStatus.OK
+
+
+def test_a_crc_error_keeps_the_skip_for_the_next_good_frame():
+    rx = E2EReceiver(CFG)
+    rx.check(_frame(0))
+    rx.skip(4)
+    bad = bytearray(_frame(3))
+    bad[0] ^= 1
+    assert rx.check(bytes(bad)) is E2EStatus.CRC_ERROR
+    assert rx.check(_frame(6)) is E2EStatus.OK                  # 6 <= 2 + 4
