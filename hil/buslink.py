@@ -12,12 +12,15 @@ or ``OSError``. :class:`BusLink` is what the server calls when one happens:
   set) and in the server's counters (``bus_errors``, ``rx_errors``, ``tx_errors``);
 * it is logged rate-limited (:class:`RateLimitedLog`): the first error of a kind at
   once, then at most one line per kind and ``interval`` (1 s) with the count since;
-* a bus on which *every* operation failed for ``down_after`` seconds (no receive
-  that returned normally, no send that went out) is shut down and reopened through
-  the factory the server was given (``hil.bus.open_bus`` with the command's bus
-  configuration, the one place buses are built), first after ``backoff[0]``
-  seconds, doubling up to ``backoff[1]`` while opening fails. Without a factory
-  the bus is kept and its errors are only counted.
+* a bus that showed no sign of life for ``down_after`` seconds after an error (no
+  frame received, no send that went out; the plant sends every tick, and an empty
+  receive is no sign: a socketcan socket whose interface went down or was deleted
+  just stays quiet) is shut down and reopened through the factory the server was
+  given (``hil.bus.open_bus`` with the command's bus configuration, the one place
+  buses are built), first after ``backoff[0]`` seconds, the wait doubling up to
+  ``backoff[1]`` while opening fails or the reopened bus fails again; it is reset
+  once a reopened bus has worked for ``down_after``. Without a factory the bus is
+  kept and its errors are only counted.
 
 While the bus is down the server neither receives nor sends: its input messages
 time out (their substitute values) and the plant keeps stepping. Times are the
@@ -110,6 +113,7 @@ class BusLink:
         self.failing_since: float | None = None  # first error of a run of nothing but errors
         self._wait = backoff[0]
         self._next_attempt = 0.0
+        self._opened_at: float | None = None
         self._report = RateLimitedLog(log, interval=log_interval)
 
     @property
@@ -139,29 +143,36 @@ class BusLink:
         """Once per tick, before receiving: take a failed bus down, reopen a down one."""
         if self.bus is not None:
             since = self.failing_since
-            if since is None or self.factory is None or now - since < self.down_after:
+            if since is None:
+                if self._opened_at is not None and now - self._opened_at >= self.down_after:
+                    self._wait = self.backoff[0]    # the reopened bus works: backoff reset
+                    self._opened_at = None
                 return
-            log.error("bus failing for %.3f s (every receive and send raised): shutting it "
-                      "down, reopening in %.3g s", now - since, self._wait)
+            if self.factory is None or now - since < self.down_after:
+                return
+            log.error("bus failing for %.3f s (every send raised, nothing received): "
+                      "shutting it down, reopening in %.3g s", now - since, self._wait)
             self._shutdown()
             self._next_attempt = now + self._wait
             return
         if now < self._next_attempt:
             return
         try:
-            self.bus = self.factory()
+            bus = self.factory()
         except BUS_ERRORS as err:
             self._wait = min(2 * self._wait, self.backoff[1])
             self._next_attempt = now + self._wait
             self.kinds["open " + type(err).__name__] += 1
             self._report.report("bus reopen failed", f"{err}; next attempt in {self._wait:.3g} s")
             return
+        self.bus = bus
         self.reopens += 1
         self.counts["bus_reopens"] += 1
         self.failing_since = None
-        self._wait = self.backoff[0]
-        log.warning("bus reopened (%d reopen(s) so far): %s", self.reopens,
-                    self.bus.channel_info)
+        self._opened_at = now
+        # until it has worked for down_after, a failure means the next wait is longer
+        self._wait = min(2 * self._wait, self.backoff[1])
+        log.warning("bus reopened (%d reopen(s) so far): %s", self.reopens, bus.channel_info)
 
     def _shutdown(self) -> None:
         bus, self.bus = self.bus, None

@@ -266,8 +266,7 @@ class PlantServer:
                 if errors >= cfg.rx_errors_per_tick:
                     break
                 continue
-            if msg is None:
-                self.link.failing_since = None
+            if msg is None:                       # (no sign of life: see hil/buslink.py)
                 break
             errors = 0
             self._on_frame(msg, now)

@@ -15,6 +15,7 @@ that skip into a failure. It does not use numba, so it is skipped in the suite's
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -130,3 +131,23 @@ def test_server_on_real_socketcan_with_candump(vcan_run: Runner) -> None:
     assert v["candump_plant_fast"] > 100 and v["decoded_plant_fast"] > 100, out
     assert v["server_log_frames"] >= v["server_tx"], out
     assert proc.stdout.splitlines()[-1] == "SERVER OK", out
+
+
+IFDOWN_SCRIPT = ROOT / "tests" / "hil" / "socketcan_ifdown_check.py"
+
+
+def test_server_survives_vcan0_going_down_and_away(vcan_run: Runner) -> None:
+    """vcan0 set down and up, then deleted and created again under a running
+    `amt-hil serve`: the errors are counted by kind, the bus is reopened, the plant
+    serves and hears the client again, and SIGTERM ends it with exit 0."""
+    proc = vcan_run([sys.executable, str(IFDOWN_SCRIPT)])
+    out = f"--- stdout ---\n{proc.stdout}\n--- stderr ---\n{proc.stderr}"
+    assert proc.returncode == 0, out
+    v = dict(ln.split("=", 1) for ln in proc.stdout.splitlines() if "=" in ln)
+    assert v["server_rc"] == "0" and v["tracebacks"] == "0", out
+    assert int(v["reopens"]) >= 1 and int(v["bus_errors"]) > 0, out
+    kinds = json.loads(v["kinds"])
+    assert any("ENETDOWN" in k for k in kinds) and any(k.startswith("send") for k in kinds), out
+    assert int(v["plant_fast_after_readd"]) > 20, out       # UML: ~1 ms a frame
+    assert int(v["ecu_frames_heard_after_readd"]) > 20, out
+    assert proc.stdout.splitlines()[-1] == "IFDOWN OK", out
