@@ -98,13 +98,18 @@ def test_malformed_and_fuzzed_datagrams_do_not_kill_the_server(tmp_path, udp_gro
                 time.sleep(0.001)
             assert proc.poll() is None, proc.stderr.read()
         t_end = time.monotonic() + 0.3
-        while time.monotonic() < t_end:           # valid traffic only: all recover
-            client.send("TCU_Valves", LineValveCurrent=1000.0, ClutchPositionDemand=100.0)
+        assert proc.poll() is None, proc.stderr.read()
+        stopping = False
+        while proc.poll() is None:                # valid traffic only: all recover; it
+            client.send("TCU_Valves", LineValveCurrent=1000.0,    # goes on until the
+                        ClutchPositionDemand=100.0)               # server has stopped
             client.send("ECU_Control", ThrottleDemand=60.0)
             _drain(client)
             time.sleep(0.001)
-        assert proc.poll() is None, proc.stderr.read()
-        proc.send_signal(signal.SIGTERM)
+            if not stopping and time.monotonic() > t_end:
+                proc.send_signal(signal.SIGTERM)
+                stopping = True
+            assert time.monotonic() < t_end + 30, "the server did not stop on SIGTERM"
         out, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:

@@ -43,13 +43,19 @@ def test_server_process_answers_and_shuts_down_cleanly(tmp_path, udp_group):
             client.drain()
             time.sleep(0.01)
         t_end = time.monotonic() + 1.5
-        while time.monotonic() < t_end:
+        stopping = False
+        # the traffic goes on until the server has stopped: a pause of 3 ms before its
+        # last tick (a loaded machine) would time ECU_Control out
+        while proc.poll() is None:
             client.send("TCU_Valves", LineValveCurrent=1000.0, ClutchPositionDemand=100.0)
             client.send("ECU_Control", ThrottleDemand=60.0)
             client.drain()
             time.sleep(0.001)
+            if not stopping and time.monotonic() > t_end:
+                proc.send_signal(signal.SIGTERM)
+                stopping = True
+            assert time.monotonic() < t_end + 30, "the server did not stop on SIGTERM"
         client.drain()
-        proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
