@@ -114,6 +114,8 @@ class BusLink:
         self._wait = backoff[0]
         self._next_attempt = 0.0
         self._opened_at: float | None = None
+        self._closed = False
+        self._lost_at_close = False
         self._report = RateLimitedLog(log, interval=log_interval)
 
     @property
@@ -184,8 +186,14 @@ class BusLink:
 
     def close(self) -> None:
         """Shut the current bus down (end of the run)."""
+        if not self._closed:
+            self._closed = True
+            self._lost_at_close = self.bus is None
         if self.bus is not None:
             self._shutdown()
 
     def summary(self) -> dict:
-        return {"errors": dict(self.kinds), "reopens": self.reopens, "down": self.down}
+        """Errors by kind, reopens, and whether the bus was down (lost, not reopened)
+        when the run ended."""
+        return {"errors": dict(self.kinds), "reopens": self.reopens,
+                "down": self._lost_at_close if self._closed else self.bus is None}

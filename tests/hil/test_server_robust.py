@@ -169,6 +169,8 @@ def test_a_dead_bus_times_the_inputs_out_is_reopened_with_backoff_and_works_agai
             _tick(server, client, ThrottleDemand=40.0)
         assert client.last("PLANT_Status")["CountBusReopens"] == 1
         assert server.summary()["bus"]["reopens"] == 1
+        server.link.close()
+        assert server.summary()["bus"]["down"] is False       # closed, not lost
     finally:
         _close(server, client)
         old.shutdown()
