@@ -14,7 +14,9 @@ inherit the matching built-in, ``raise ... from err``)::
      +-- HostStateError         (also RuntimeError) a hil.host.PlantHost call out of
      |                          order (tick while its thread runs, start after stop)
      +-- SyncError              (also RuntimeError) synchronised lockstep: a node
-                                stopped answering or a data frame was lost
+     |                          stopped answering or a data frame was lost
+     +-- RecordingError         (also RuntimeError) the log could not be written to
+                                the end (disk full, file removed); the run went on
 
 Parameter-file problems stay :class:`plant.errors.ParameterError`. The command line
 turns errors into exit codes by the built-in they inherit (:func:`hil.cli.exit_code`):
@@ -67,3 +69,8 @@ class HostStateError(HilError, RuntimeError):
 class SyncError(HilError, RuntimeError):
     """Synchronised lockstep (:mod:`hil.sync_step`): a node did not answer its step,
     or its received-frame count shows a lost data frame; the run stops."""
+
+
+class RecordingError(HilError, RuntimeError):
+    """The log stopped recording during the run (disk full, file removed): the run
+    itself went on, but its log is incomplete."""

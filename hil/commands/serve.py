@@ -10,21 +10,33 @@ a summary of ticks, overruns and supervision counters is printed.
 ``TESTER_Step`` k addressed to it, applies every frame received before it (through
 the normal supervision), runs tick k, sends its due frames and answers with
 ``PLANT_StepDone``; it ends on the master's End command (:mod:`hil.sync_step`).
+
+The bus cannot kill the server: receive and send errors (malformed datagrams,
+bus-off, ENOBUFS, an interface gone) are counted, logged at most once a second per
+kind, and a bus that has gone away is reopened with backoff (hil/buslink.py). A log
+that cannot be written (disk full, file removed) stops recording with an error
+line; the plant runs on, the summary is written, and the exit code is 1.
+
+The log holds every frame the server received or sent, with its direction, on the
+channel --log-channel (default: --channel if it is an interface-like name such as
+vcan0 or can0, else can0).
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import os
+import re
 import signal
 import sys
 
 from hil import cli_values as V
 from hil.bus import add_bus_options, bus_config_from_args, open_bus
 from hil.clock import RealTimeClock, VirtualClock, try_realtime_priority
-from hil.errors import ConfigError, HilError, UsageError
+from hil.errors import ConfigError, HilError, RecordingError, UsageError
 from hil.mapping import load_contract
 from hil.plant_trace import PlantTrace
 from hil.server import PlantServer, ServerConfig
@@ -47,6 +59,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--e2e", default=None, help="E2E sidecar [<dbc stem>.e2e.toml if present]")
     p.add_argument("--log", default=None, metavar="FILE",
                    help="log every frame: .log (candump), .asc or .blf")
+    p.add_argument("--log-channel", default=None, metavar="NAME",
+                   help="channel name every frame gets in the log, e.g. vcan0 (candump "
+                        "column; ASC/BLF: its trailing number + 1) [--channel if it is an "
+                        "interface name like can0, else can0]")
     p.add_argument("--trace", default=None, metavar="FILE.npz",
                    help="also keep every tick's plant outputs and applied inputs, written "
                         "here at the end; at most the first 10 minutes (hil/plant_trace.py)")
@@ -114,10 +130,28 @@ def check_args(args: argparse.Namespace) -> None:
     V.number("--engine-speed", args.engine_speed, 0.0, 20000.0, "rpm")
 
 
+_INTERFACE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
+
+
+def log_channel(args: argparse.Namespace) -> str:
+    """--log-channel, else --channel when it names an interface (vcan0, can0,
+    PCAN_USBBUS1; not a multicast address), else can0."""
+    if args.log_channel is not None:
+        from hil.recorder import safe_channel
+        if not safe_channel(args.log_channel):
+            raise UsageError("--log-channel", f"{args.log_channel!r} is not a channel name "
+                             "(letters, digits, '_', '.', '-', ':', at most 64)")
+        return args.log_channel
+    if args.channel and _INTERFACE_NAME.fullmatch(args.channel):
+        return args.channel
+    return "can0"
+
+
 def run(args: argparse.Namespace) -> int:
     from hil.recorder import Recorder
 
     check_args(args)
+    channel = log_channel(args)
     if args.sync and args.lockstep:
         raise UsageError("--sync", "is a lockstep of its own (stepped by the test master); "
                          "not with --lockstep")
@@ -128,15 +162,21 @@ def run(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     plant = Plant(params)
     plant.initialize(_operating_point(args, params))
-    bus = server_bus = open_bus(**bus_config_from_args(args))
+    config = bus_config_from_args(args)
+    bus = server_bus = open_bus(**config)
+    factory = functools.partial(open_bus, **config)
     port = None
     if args.sync:
         port = SyncPort(bus, contract.sync, contract.tx_ids)
-        server_bus = port.gate
+        server_bus, factory = port.gate, None   # the port owns the bus: no reopen under it
     recorder = None
     if args.log:
+        if hasattr(signal, "SIGXFSZ"):
+            # past a file size limit (RLIMIT_FSIZE) a write then fails with EFBIG,
+            # which stops the recording, instead of the signal killing the plant
+            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
         recorder = Recorder(args.log, max_bytes=args.log_max_bytes,
-                            retention=args.log_retention, channel=args.channel or "can0")
+                            retention=args.log_retention, channel=channel)
     if port is not None:
         clock, mode = SteppedClock(port, plant.tick), "synchronised lockstep"
     elif args.lockstep:
@@ -146,7 +186,8 @@ def run(args: argparse.Namespace) -> int:
         try_realtime_priority(args.realtime_priority, set(args.cpu) if args.cpu else None)
     trace = PlantTrace() if args.trace else None
     server = PlantServer(plant, server_bus, contract, clock, recorder,
-                         ServerConfig(max_overruns=args.max_overruns), trace)
+                         ServerConfig(max_overruns=args.max_overruns), trace,
+                         bus_factory=factory)
 
     def stop(*_):
         server.stop()
@@ -169,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
             recorder.close()
         if trace is not None:
             trace.save(args.trace)
-        bus.shutdown()
+        server.link.close()
     summary = server.summary()
     if port is not None:
         summary["sync"] = port.counts()
@@ -179,4 +220,8 @@ def run(args: argparse.Namespace) -> int:
             json.dump(summary, fh, indent=2)
     if failure is not None:
         raise failure               # reported and mapped to its exit code by hil.cli
+    if recorder is not None and recorder.failed:
+        raise RecordingError(f"the log is incomplete: recording stopped after "
+                             f"{recorder.frames_written} frames ({recorder.frames_lost} "
+                             f"not recorded): {recorder.error}")
     return 0
