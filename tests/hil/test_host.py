@@ -50,7 +50,8 @@ def test_host_in_the_callers_loop_answers_a_client(contract, tmp_path):
     assert s["ticks"] == 200
     assert s["counts"]["rx_frames"] == 400
     assert s["counts"].get("e2e_errors", 0) == 0 and s["counts"].get("timeouts", 0) == 0
-    assert s["messages"]["TCU_Valves"] == {"timed_out": False, "e2e_invalid": False}
+    assert s["messages"]["TCU_Valves"] == {"timed_out": False, "e2e_invalid": False,
+                                           "superseded": 0, "over_budget": 0}
     assert {"PLANT_Fast", "PLANT_Hydraulics", "PLANT_Driveline",
             "PLANT_Status"} <= set(client.received)
     assert len(client.received["PLANT_Fast"]) == 200
