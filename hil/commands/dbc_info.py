@@ -29,6 +29,7 @@ from hil.sync_step import STEP_MESSAGE, done_message
 from hil.errors import UsageError
 from plant.errors import ParameterError
 from plant.params import parse_toml, read_text_file
+from plant.units import PERCENT
 
 #: the periodic load this project allows on the powertrain bus, percent
 LOAD_LIMIT_PERCENT = 50.0
@@ -148,7 +149,7 @@ def _sync_line(db: cantools.database.Database, report: busload.BusLoadReport) ->
     if not answers:
         return ""
     tick_us = 1e3                                  # the plant's 1 ms tick
-    periodic = report.total_percent / 100.0 * tick_us
+    periodic = report.total_percent * PERCENT * tick_us
     handshake = sum(step.frame_time_us + a.frame_time_us for a in answers)
     total = periodic + handshake
     return (f"synchronised lockstep (serve --sync, {len(answers)} nodes stepped): per "
